@@ -1,0 +1,1 @@
+"""egr-ms: Evidence-Gated Regularization reproduced in ManiSkill3/SAPIEN."""

@@ -1,0 +1,95 @@
+"""Benchmarks: readable tables, and with ``--json`` a last line holding one JSON object of the figures.
+
+Usage:
+    python -m egr_ms.bench env [--steps 200] [--json]
+
+``env``: median (of 3 runs) control steps per second of our robot with all four sensors (head, two wrists, tactile;
+rgb+segmentation) on this machine, and in the same run ManiSkill's stock ``TwoRobotPickCube-v1`` with two
+``panda_wristcam`` robots (3 cameras at the same 64x64 resolution). Keys: ``ours_steps_per_s``,
+``stock_steps_per_s``, ``ratio``, plus ``ours_vec2_env_steps_per_s`` (two AsyncVectorEnv workers).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+
+def steps_per_second(env: gym.Env, steps: int, warmup: int = 5, seed: int = 0) -> float:
+    """Control steps per second under seeded random actions (a reset is not counted)."""
+    env.reset(seed=seed)
+    env.action_space.seed(seed)
+    for _ in range(warmup):
+        env.step(env.action_space.sample())
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        env.step(env.action_space.sample())
+    return steps / (time.perf_counter() - t0)
+
+
+def median_rate(env: gym.Env, steps: int, repeats: int = 3, warmup: int = 5) -> float:
+    """Median of ``repeats`` measurements: software rendering on a shared 2-core machine is noisy."""
+    return float(np.median([steps_per_second(env, steps, warmup, seed=k) for k in range(repeats)]))
+
+
+def bench_env(steps: int = 200, vec: bool = True) -> dict:
+    import egr_ms.envs  # noqa: F401
+    from egr_ms.envs.vector import make_vec_env
+
+    torch.manual_seed(0)
+    ours = gym.make("EGR-SensorCheck-v0", obs_mode="rgb+segmentation")
+    n_sensors = len(ours.unwrapped.scene.sensors)
+    ours_sps = median_rate(ours, steps)
+    ours.close()
+    stock = gym.make("TwoRobotPickCube-v1", robot_uids=("panda_wristcam", "panda_wristcam"),
+                     obs_mode="rgb+segmentation", sensor_configs=dict(width=64, height=64))
+    n_stock = len(stock.unwrapped.scene.sensors)
+    stock_sps = median_rate(stock, max(10, steps // 20), warmup=2)
+    stock.close()
+    out = dict(ours_steps_per_s=ours_sps, stock_steps_per_s=stock_sps, ratio=ours_sps / stock_sps,
+               ours_sensors=n_sensors, stock_sensors=n_stock)
+    if vec:
+        venv = make_vec_env("EGR-SensorCheck-v0", 2)
+        out["ours_vec2_env_steps_per_s"] = 2 * median_rate(venv, steps // 2)
+        venv.close()
+    return out
+
+
+def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
+    width = max(len(k) for k, _ in rows)
+    print(title)
+    for k, v in rows:
+        print(f"  {k.ljust(width)}  {v}")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("name", choices=["env"], help="which benchmark")
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--no-vec", action="store_true", help="skip the two-worker AsyncVectorEnv figure")
+    parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
+    args = parser.parse_args(argv)
+    if args.name == "env":
+        res = bench_env(args.steps, vec=not args.no_vec)
+        rows = [
+            (f"ours ({res['ours_sensors']} sensors), steps/s", f"{res['ours_steps_per_s']:.1f}"),
+            (f"stock TwoRobotPickCube-v1 ({res['stock_sensors']} cameras), steps/s",
+             f"{res['stock_steps_per_s']:.2f}"),
+            ("ratio ours / stock", f"{res['ratio']:.1f}x  (target >= 20x, ours >= 30 steps/s)"),
+        ]
+        if "ours_vec2_env_steps_per_s" in res:
+            rows.append(("ours, 2 AsyncVectorEnv workers, env-steps/s", f"{res['ours_vec2_env_steps_per_s']:.1f}"))
+        _print_table("Env step rate on this machine (rgb+segmentation, 64x64 cameras, tactile 32x32)", rows)
+    if args.json:
+        print(json.dumps({k: (round(v, 3) if isinstance(v, float) else v) for k, v in res.items()}))
+    return res
+
+
+if __name__ == "__main__":
+    np.set_printoptions(precision=3)
+    main()

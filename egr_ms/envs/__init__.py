@@ -1,0 +1,8 @@
+"""ManiSkill envs of egr-ms: the mobile bimanual robot and its scenes. Importing registers them."""
+
+from egr_ms.envs import robot as _robot  # noqa: F401  (registers the agent)
+from egr_ms.envs import sensor_check as _sensor_check  # noqa: F401
+
+# Benchmark task ids (one file per task) are listed here as they land.
+TASK_IDS: tuple[str, ...] = ()
+SCENE_IDS: tuple[str, ...] = ("EGR-SensorCheck-v0",)

@@ -1,0 +1,226 @@
+"""The mobile bimanual robot as a registered ManiSkill agent, with its cameras and tactile pad.
+
+Control modes (action layout in ``egr_ms.layout``):
+- ``pd_ee_delta_pos`` (default, 12 dims): base velocity (x, y, yaw; base frame), torso lift delta, left arm EE
+  delta position (torso frame), left gripper, right arm EE delta position, right gripper.
+- ``pd_joint_delta_pos`` (18 dims): the same with the two arms as 6 joint-position deltas each.
+
+Sensors: ``head`` (torso, forward and down), ``left_wrist`` and ``right_wrist`` (on the hands, looking between
+the fingers), all RGB + segmentation at 64x64 by default, and ``tactile``: a depth camera inside the right
+gripper's fingertip pad (32x32) whose picture ``egr_ms.envs.tactile`` turns into a GelSight-style image.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import sapien
+import torch
+from mani_skill.agents.base_agent import BaseAgent
+from mani_skill.agents.controllers import (
+    PDBaseVelControllerConfig,
+    PDEEPosControllerConfig,
+    PDJointPosControllerConfig,
+    PDJointPosMimicControllerConfig,
+)
+from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController
+from mani_skill.agents.registration import register_agent
+from mani_skill.sensors.camera import CameraConfig
+
+from egr_ms import layout
+from egr_ms.envs import robot_urdf as U
+
+CONTROL_MODES = ("pd_ee_delta_pos", "pd_joint_delta_pos")
+
+# Rest pose: grippers open, pointing down in front of the shoulders at about table height.
+REST_ARM = {"yaw": 0.0, "shoulder": -0.2, "elbow": 1.2, "forearm_roll": 0.0, "wrist_pitch": 0.57, "wrist_roll": 0.0}
+
+# Per-step limits of the normalised actions (control at 20 Hz).
+BASE_VEL = (0.6, 0.6, 1.2)  # m/s, m/s, rad/s
+TORSO_STEP = 0.02  # m per control step
+EE_STEP = 0.03  # m per control step
+JOINT_STEP = 0.1  # rad per control step
+
+TACTILE_NEAR = 0.002  # clips the pad's back face; anything nearer than this is inside the housing
+TACTILE_FAR = U.PAD_DEPTH + 0.001  # just past the gel surface: farther geometry is not seen
+# Field of view so the pad's sides stay out of view: half-width at the gel surface is 95% of the pad's.
+TACTILE_FOV = 2 * float(np.arctan(0.95 * U.PAD_HALF / U.PAD_DEPTH))
+
+
+class EEPosController(PDEEPosController):
+    """ManiSkill's EE delta-position controller, with the EE pose in the root frame computed once per action.
+
+    ManiSkill's ``set_action`` reads ``ee_pose_at_base`` twice (previous pose and IK seed); on the CPU each read
+    is ~0.5 ms of small-tensor pose algebra. Behaviour is unchanged.
+    """
+
+    _pose_cache = None
+
+    @property
+    def ee_pose_at_base(self):
+        if self._pose_cache is not None:
+            return self._pose_cache
+        return super().ee_pose_at_base
+
+    def set_action(self, action):
+        self._pose_cache = super().ee_pose_at_base
+        try:
+            super().set_action(action)
+        finally:
+            self._pose_cache = None
+
+
+class EEPosControllerConfig(PDEEPosControllerConfig):
+    controller_cls = EEPosController
+
+
+def _camera_quat(pitch: float) -> list[float]:
+    """wxyz quaternion of a rotation about y by ``pitch`` (a SAPIEN camera looks along +x)."""
+    return [float(np.cos(pitch / 2)), 0.0, float(np.sin(pitch / 2)), 0.0]
+
+
+@register_agent()
+class MobileBimanual(BaseAgent):
+    uid = U.ROBOT_UID
+    fix_root_link = True  # the base moves through the virtual x / y / yaw joints
+    # Self-collision between the two arms is not modelled: the scripted experts keep the arms apart, and
+    # PhysX contact pairs inside a 40-link articulation cost step time on the CPU.
+    disable_self_collisions = True
+    urdf_config = dict(
+        _materials=dict(gripper=dict(static_friction=2.0, dynamic_friction=2.0, restitution=0.0)),
+        link={
+            f"{s}_finger{k}": dict(material="gripper", patch_radius=0.05, min_patch_radius=0.05)
+            for s in U.SIDES for k in (1, 2)
+        } | {U.TACTILE_LINK: dict(material="gripper", patch_radius=0.05, min_patch_radius=0.05)},
+    )
+
+    def __init__(self, *args, **kwargs):
+        paths = U.write_urdfs()
+        self.urdf_path = str(paths["robot"])
+        self._ik_urdfs = {"left": str(paths["left"]), "right": str(paths["right"])}
+        super().__init__(*args, **kwargs)
+
+    # ------------------------------------------------------------------ sensors
+    @property
+    def _sensor_configs(self):
+        return [
+            CameraConfig("head", pose=sapien.Pose(), width=64, height=64, fov=1.25, near=0.05, far=12,
+                         entity_uid=U.HEAD_CAMERA_LINK),
+            *[
+                CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + 0.02, 0, 0.035], _camera_quat(0.30)),
+                             width=64, height=64, fov=1.5, near=0.01, far=5, entity_uid=U.hand_link(side))
+                for side in U.SIDES
+            ],
+            CameraConfig(layout.TACTILE, pose=sapien.Pose(), width=32, height=32, fov=TACTILE_FOV,
+                         near=TACTILE_NEAR, far=TACTILE_FAR, entity_uid=U.TACTILE_LINK, shader_pack="default"),
+        ]
+
+    # ------------------------------------------------------------------ controllers
+    @property
+    def _controller_configs(self):
+        base = PDBaseVelControllerConfig(U.BASE_JOINTS, lower=[-v for v in BASE_VEL], upper=list(BASE_VEL),
+                                         damping=1000, force_limit=2000)
+        torso = PDJointPosControllerConfig([U.TORSO_JOINT], -TORSO_STEP, TORSO_STEP, stiffness=1e5,
+                                           damping=3e3, force_limit=1e5, use_delta=True, use_target=True)
+
+        def ee(side):
+            return EEPosControllerConfig(U.arm_joint_names(side), -EE_STEP, EE_STEP, stiffness=1e4,
+                                           damping=2e2, force_limit=500, ee_link=U.tcp_link(side),
+                                           urdf_path=self._ik_urdfs[side], root_link_name=U.TORSO_LINK)
+
+        def joints(side):
+            return PDJointPosControllerConfig(U.arm_joint_names(side), -JOINT_STEP, JOINT_STEP,
+                                              stiffness=1e4, damping=2e2, force_limit=500, use_delta=True)
+
+        def gripper(side):
+            j1, j2 = U.finger_joint_names(side)
+            # lower bound below the joint limit: keeps squeezing force on thin objects (as ManiSkill's Panda)
+            return PDJointPosMimicControllerConfig([j1, j2], lower=-0.01, upper=U.FINGER_RANGE[1],
+                                                   stiffness=1e3, damping=1e2, force_limit=100,
+                                                   mimic={j2: {"joint": j1}})
+
+        # dict order is the action layout of egr_ms.layout
+        return {
+            "pd_ee_delta_pos": dict(base=base, torso=torso, left_arm=ee("left"), left_gripper=gripper("left"),
+                                    right_arm=ee("right"), right_gripper=gripper("right")),
+            "pd_joint_delta_pos": dict(base=base, torso=torso, left_arm=joints("left"),
+                                       left_gripper=gripper("left"), right_arm=joints("right"),
+                                       right_gripper=gripper("right")),
+        }
+
+    def _after_init(self):
+        self.tcp = {s: self.robot.links_map[U.tcp_link(s)] for s in U.SIDES}
+        self.torso = self.robot.links_map[U.TORSO_LINK]
+        self.base_link = self.robot.links_map["base_link"]
+        self.tactile_link = self.robot.links_map[U.TACTILE_LINK]
+        self.fingers = {s: [self.robot.links_map[f"{s}_finger{k}"] for k in (1, 2)] for s in U.SIDES}
+        names = [j.name for j in self.robot.active_joints]
+        self._qidx = {n: i for i, n in enumerate(names)}
+
+    # ------------------------------------------------------------------ state
+    def joint_index(self, name: str) -> int:
+        return self._qidx[name]
+
+    def rest_qpos(self, base_xy_yaw: torch.Tensor | None = None, torso: float = 0.0) -> torch.Tensor:
+        """(B, n_joints) rest configuration; ``base_xy_yaw`` is (B, 3)."""
+        b = self.scene.num_envs if base_xy_yaw is None else len(base_xy_yaw)
+        q = torch.zeros(b, len(self._qidx), device=self.device)
+        if base_xy_yaw is not None:
+            for k, name in enumerate(U.BASE_JOINTS):
+                q[:, self._qidx[name]] = base_xy_yaw[:, k]
+        q[:, self._qidx[U.TORSO_JOINT]] = torso
+        for side in U.SIDES:
+            for joint, value in zip(U.arm_joint_names(side), REST_ARM.values(), strict=True):
+                q[:, self._qidx[joint]] = value
+            for joint in U.finger_joint_names(side):
+                q[:, self._qidx[joint]] = U.FINGER_RANGE[1]
+        return q
+
+    @property
+    def base_pose(self) -> torch.Tensor:
+        """(B, 3) base x, y, yaw in the world frame."""
+        q = self.robot.get_qpos()
+        return q[:, [self._qidx[n] for n in U.BASE_JOINTS]]
+
+    def gripper_width(self) -> torch.Tensor:
+        """(B, 2) opening of the left and right grippers (distance between the fingers' centre lines)."""
+        q = self.robot.get_qpos()
+        return torch.stack([q[:, [self._qidx[j] for j in U.finger_joint_names(s)]].sum(-1) for s in U.SIDES], -1)
+
+    def tcp_pose_in_base(self, side: str) -> torch.Tensor:
+        """(B, 7) tool-centre pose (xyz, wxyz) in the base frame.
+
+        The base frame is the world frame turned by the base yaw about z and shifted by the base x, y (the
+        base joints are x, y, yaw); written out here because generic pose algebra costs ~1 ms per step.
+        """
+        x, y, yaw = self.base_pose.unbind(-1)
+        world = self.tcp[side].pose.raw_pose
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        dx, dy = world[:, 0] - x, world[:, 1] - y
+        p = torch.stack([c * dx + s * dy, -s * dx + c * dy, world[:, 2]], -1)
+        # q_base^-1 * q with q_base = (cos(yaw/2), 0, 0, sin(yaw/2))
+        hc, hs = torch.cos(yaw / 2), torch.sin(yaw / 2)
+        w, qx, qy, qz = world[:, 3:].unbind(-1)
+        q = torch.stack([hc * w + hs * qz, hc * qx + hs * qy, hc * qy - hs * qx, hc * qz - hs * w], -1)
+        return torch.cat([p, q], -1)
+
+    def get_proprioception(self):
+        obs = super().get_proprioception()
+        obs["base_pose"] = self.base_pose
+        obs["gripper_width"] = self.gripper_width()
+        for side in U.SIDES:
+            obs[f"{side}_tcp_pose"] = self.tcp_pose_in_base(side)
+        return obs
+
+    def is_touching(self, side: str, actor, min_force: float = 1e-3) -> torch.Tensor:
+        """(B,) bool: a finger (or, on the right, the tactile pad) of ``side`` touches ``actor``."""
+        links = self.fingers[side] + ([self.tactile_link] if side == "right" else [])
+        forces = [self.scene.get_pairwise_contact_forces(link, actor) for link in links]
+        return torch.stack([torch.linalg.norm(f, dim=-1) for f in forces], 0).amax(0) > min_force
+
+    def is_static(self, threshold: float = 0.2) -> torch.Tensor:
+        qvel = self.robot.get_qvel()
+        return torch.max(torch.abs(qvel), 1)[0] <= threshold
+
+
+
+

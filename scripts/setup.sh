@@ -1,0 +1,58 @@
+#!/usr/bin/env bash
+# Idempotent setup: virtualenv at .venv, the package and its pinned dependencies, and a software
+# Vulkan driver (Mesa lavapipe >= 24.3) where SAPIEN finds no rendering device.
+# Usage: bash scripts/setup.sh   (the README's commands call it; safe to re-run)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+PY=${PYTHON:-python3}
+VENV=.venv
+STAMP="$VENV/.egr_ms_installed"
+
+if [ ! -x "$VENV/bin/python" ]; then
+  echo "[setup] creating virtualenv $VENV"
+  "$PY" -m venv "$VENV"
+fi
+# Re-install only when the dependency list changed since the last successful install.
+if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
+  echo "[setup] installing packages (first run takes a few minutes)"
+  "$VENV/bin/python" -m pip install -q --upgrade pip
+  # torch first: mani-skill pulls torch through pytorch_kinematics, and an unpinned torch resolves to
+  # a multi-GB CUDA build; torch==2.13.0 takes the CPU wheel.
+  "$VENV/bin/python" -m pip install -q "torch==2.13.0"
+  "$VENV/bin/python" -m pip install -q -e ".[dev]"
+  touch "$STAMP"
+fi
+
+vulkan_ok() {
+  "$VENV/bin/python" - <<'PYEOF' >/dev/null 2>&1
+import sapien
+sapien.render.RenderSystem()
+PYEOF
+}
+
+if ! vulkan_ok; then
+  echo "[setup] SAPIEN finds no Vulkan rendering device; installing Mesa lavapipe (software Vulkan)"
+  if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null && grep -q bookworm /etc/os-release; then
+    # Debian 12's own Mesa (22.3) is too old for SAPIEN; bookworm-backports ships 25.x.
+    if ! grep -rqs bookworm-backports /etc/apt/sources.list /etc/apt/sources.list.d/; then
+      printf 'Types: deb\nURIs: http://deb.debian.org/debian\nSuites: bookworm-backports\nComponents: main\nSigned-By: /usr/share/keyrings/debian-archive-keyring.gpg\n' \
+        > /etc/apt/sources.list.d/egr-ms-backports.sources
+    fi
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq -t bookworm-backports \
+      mesa-vulkan-drivers libvulkan1 >/dev/null
+  elif [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null
+  fi
+  if ! vulkan_ok; then
+    cat >&2 <<'MSG'
+[setup] ERROR: SAPIEN still finds no Vulkan rendering device.
+  Install a Vulkan driver: on a machine without a GPU, Mesa's lavapipe >= 24.3
+  (Debian 12: add bookworm-backports, then `apt-get install -t bookworm-backports mesa-vulkan-drivers`;
+  Ubuntu >= 24.10 / Debian 13: `apt-get install mesa-vulkan-drivers`), or a GPU driver with Vulkan.
+MSG
+    exit 1
+  fi
+fi
+echo "[setup] ok: $("$VENV/bin/python" -c 'import sapien, mani_skill, torch; print("sapien", sapien.__version__, "| mani_skill", mani_skill.__version__, "| torch", torch.__version__)')"
