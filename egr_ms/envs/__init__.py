@@ -2,7 +2,8 @@
 
 from egr_ms.envs import robot as _robot  # noqa: F401  (registers the agent)
 from egr_ms.envs import sensor_check as _sensor_check  # noqa: F401
+from egr_ms.envs.tasks import TASK_IDS
 
-# Benchmark task ids (one file per task) are listed here as they land.
-TASK_IDS: tuple[str, ...] = ()
 SCENE_IDS: tuple[str, ...] = ("EGR-SensorCheck-v0",)
+
+__all__ = ["TASK_IDS", "SCENE_IDS"]

@@ -106,7 +106,7 @@ class MobileBimanual(BaseAgent):
             CameraConfig("head", pose=sapien.Pose(), width=64, height=64, fov=1.25, near=0.05, far=12,
                          entity_uid=U.HEAD_CAMERA_LINK),
             *[
-                CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + 0.02, 0, 0.035], _camera_quat(0.30)),
+                CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], _camera_quat(0.35)),
                              width=64, height=64, fov=1.5, near=0.01, far=5, entity_uid=U.hand_link(side))
                 for side in U.SIDES
             ],
@@ -216,6 +216,12 @@ class MobileBimanual(BaseAgent):
         links = self.fingers[side] + ([self.tactile_link] if side == "right" else [])
         forces = [self.scene.get_pairwise_contact_forces(link, actor) for link in links]
         return torch.stack([torch.linalg.norm(f, dim=-1) for f in forces], 0).amax(0) > min_force
+
+    def is_grasping(self, side: str, actor, min_force: float = 0.5) -> torch.Tensor:
+        """(B,) bool: both fingers of ``side`` press on ``actor`` (ManiSkill's Panda test, without the angle)."""
+        forces = [torch.linalg.norm(self.scene.get_pairwise_contact_forces(f, actor), dim=-1)
+                  for f in self.fingers[side]]
+        return (forces[0] >= min_force) & (forces[1] >= min_force)
 
     def is_static(self, threshold: float = 0.2) -> torch.Tensor:
         qvel = self.robot.get_qvel()

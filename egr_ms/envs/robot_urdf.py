@@ -171,7 +171,7 @@ def _arm(side: str, parent: str, shoulder_xyz: tuple) -> list[str]:
         _link(hand_link(side),
               [Shape("box", (HAND, 0.10, 0.045), (WRIST + HAND / 2, 0, 0)),
                Shape("cylinder", (0.03, WRIST), (WRIST / 2, 0, 0), (0, 1.5708, 0), color="joint"),
-               Shape("box", (0.02, 0.03, 0.03), (WRIST + 0.01, 0, 0.035), color="camera")],
+               Shape("box", (0.02, 0.03, 0.025), (WRIST + HAND - 0.01, 0, 0.035), color="camera")],
               [Shape("box", (HAND, 0.10, 0.045), (WRIST + HAND / 2, 0, 0))], 0.5),
         _joint(j[5], "revolute", p + "wrist_pitch_link", hand_link(side), axis=(1, 0, 0), limits=lim[5]),
         _link(tcp_link(side), [], [], 0.01),

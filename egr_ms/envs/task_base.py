@@ -1,0 +1,231 @@
+"""Base of the benchmark tasks: annotated skill segments, bookkeeping, evidence, snapshots.
+
+A task is a sequence of ``Segment``s (NAV: drive the base to the next work place; MAN: reach, grasp, place,
+press or slide with one arm). Per env it keeps the current segment index and advances it when
+``segment_success(k)`` holds; the task succeeds when every segment is done. Subclasses (one file per task)
+declare ``SEGMENTS`` and implement ``_load_scene``, ``_initialize_episode`` (calling ``_begin_episode``) and
+``segment_success``, and add task parts to ``evaluate`` through ``_task_metrics``.
+
+Every step's ``info`` carries, batched: ``success``, ``segment`` (index of the current segment),
+``segment_success`` (the segment finished at this step), ``evidence`` (B, 4) over
+``layout.SENSORS``, ``gate`` (B,), ``focal_area`` / ``inter_area`` (B, 3) raw camera areas,
+``tactile_contact``. ``instructions`` holds one language instruction per env.
+
+Snapshots: ``get_state_dict`` adds the task's bookkeeping under ``"task"`` (segment, active arm, colours,
+work places, instruction index ...), so ``set_state_dict`` restores a frame exactly.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from egr_ms import evidence as ev
+from egr_ms import layout
+from egr_ms.envs import room
+from egr_ms.envs.base_env import BimanualEnv
+
+SKILLS = ("NAV", "MAN")
+ARMS = ("left", "right")
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One annotated skill segment of a task (data only)."""
+
+    name: str  # e.g. "drive_to_table", "pick", "place"
+    skill: str  # "NAV" or "MAN"
+    focal: tuple[str, ...]  # env attributes naming the focal actors (the manipulated / sought objects)
+    interaction: tuple[str, ...] = ()  # receptacles or targets the focal objects interact with
+    arm: str | None = None  # "left", "right", "episode" (the episode's active arm) or None (NAV)
+    touch: str = "sparse"  # tactile evidence: "sparse" (contact with a task object) or "rich" (phi_task)
+    budget: int = 120  # horizon budget in control steps for a rollout of this segment
+
+    def __post_init__(self):
+        if self.skill not in SKILLS:
+            raise ValueError(f"segment {self.name!r}: unknown skill {self.skill!r}; choose from {SKILLS}")
+        if self.touch not in ("sparse", "rich"):
+            raise ValueError(f"segment {self.name!r}: unknown touch regime {self.touch!r}; choose sparse, rich")
+        if self.skill == "MAN" and self.arm is None:
+            raise ValueError(f"MAN segment {self.name!r} needs an arm")
+
+    @property
+    def relevant_dims(self) -> list[int]:
+        return layout.relevant_dims(self.skill)
+
+
+class SegmentedTask(BimanualEnv):
+    SEGMENTS: tuple[Segment, ...] = ()
+    INSTRUCTION: str = ""  # format string over the episode's ``instruction_slots``
+    evidence_config = ev.DEFAULT
+    # tactile references for rich-contact segments: (R, D) unit signatures and the unpressed image
+    tactile_references: torch.Tensor | None = None
+
+    # ------------------------------------------------------------------ bookkeeping
+    def _after_reconfigure(self, options: dict):
+        super()._after_reconfigure(options)
+        b = self.num_envs
+        self.segment = torch.zeros(b, dtype=torch.long, device=self.device)
+        self.active_arm = torch.zeros(b, dtype=torch.long, device=self.device)  # index into ARMS
+        self._colors: dict[str, torch.Tensor] = {}  # actor attribute -> (B, 4)
+        # per-episode task variables (work places, targets ...): (B, ...) tensors, saved in snapshots
+        self.task_vars: dict[str, torch.Tensor] = {}
+        self._build_id_tables()
+
+    def _actor_ids(self, names: tuple[str, ...]) -> torch.Tensor:
+        """(B, K) per-scene segmentation ids of the actors named by env attributes."""
+        cols = [getattr(self, n).per_scene_id.to(self.device).long().reshape(-1).expand(self.num_envs)
+                for n in names]
+        return torch.stack(cols, -1) if cols else torch.full((self.num_envs, 0), -1, device=self.device)
+
+    def _build_id_tables(self):
+        """(S, B, K) focal and interaction id tables, -1 padded, indexed by the current segment."""
+        def table(key):
+            rows = [self._actor_ids(getattr(s, key)) for s in self.SEGMENTS]
+            k = max([r.shape[1] for r in rows] + [1])
+            out = torch.full((len(rows), self.num_envs, k), -1, dtype=torch.long, device=self.device)
+            for i, r in enumerate(rows):
+                out[i, :, : r.shape[1]] = r
+            return out
+
+        self._focal_ids = table("focal")
+        self._inter_ids = table("interaction")
+        self._rich = torch.tensor([s.touch == "rich" for s in self.SEGMENTS], device=self.device)
+
+    def _begin_episode(self, env_idx: torch.Tensor, arm: torch.Tensor | None = None):
+        """Reset the bookkeeping of ``env_idx``: segment 0 and the active arm."""
+        self.segment[env_idx] = 0
+        if arm is not None:
+            self.active_arm[env_idx] = arm.to(self.device).long()
+
+    def _instruction_slots(self, i: int) -> dict:
+        """Values for ``INSTRUCTION``'s fields in env i, from task variables (so snapshots restore them)."""
+        return {"arm": ARMS[int(self.active_arm[i])]}
+
+    @property
+    def instructions(self) -> list[str]:
+        """One language instruction per env."""
+        return [self.INSTRUCTION.format(**self._instruction_slots(i)) for i in range(self.num_envs)]
+
+    def _rand(self, env_idx: torch.Tensor, low, high, *shape: int) -> torch.Tensor:
+        """(b, *shape) uniform samples from the per-env episode RNGs (same draws on CPU and GPU)."""
+        x = self._batched_episode_rng[env_idx.cpu().numpy()].uniform(low, high, size=shape)
+        return torch.as_tensor(x, dtype=torch.float32, device=self.device)
+
+    def _randint(self, env_idx: torch.Tensor, n: int) -> torch.Tensor:
+        """(b,) integers in [0, n) from the per-env episode RNGs."""
+        x = self._batched_episode_rng[env_idx.cpu().numpy()].randint(0, n)
+        return torch.as_tensor(x, dtype=torch.long, device=self.device)
+
+    def set_colors(self, name: str, rgba: torch.Tensor, env_idx: torch.Tensor):
+        """Colour actor attribute ``name`` per env and remember it for snapshots."""
+        if name not in self._colors:
+            self._colors[name] = torch.ones(self.num_envs, 4, device=self.device)
+        self._colors[name][env_idx] = rgba.to(self.device)
+        room.set_color(getattr(self, name), rgba, env_idx)
+
+    def set_var(self, name: str, value: torch.Tensor, env_idx: torch.Tensor):
+        """Set rows ``env_idx`` of task variable ``name`` (created on first use with value's trailing shape)."""
+        value = value.to(self.device)
+        if name not in self.task_vars:
+            self.task_vars[name] = torch.zeros(self.num_envs, *value.shape[1:], dtype=value.dtype, device=self.device)
+        self.task_vars[name][env_idx] = value
+
+    def base_near(self, goal: torch.Tensor, pos_tol: float = 0.08, yaw_tol: float = 0.15) -> torch.Tensor:
+        """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw)."""
+        base = self.agent.base_pose
+        dyaw = torch.remainder(base[:, 2] - goal[:, 2] + torch.pi, 2 * torch.pi) - torch.pi
+        return (torch.linalg.norm(base[:, :2] - goal[:, :2], dim=-1) < pos_tol) & (dyaw.abs() < yaw_tol)
+
+    def segment_arm(self, k: int) -> torch.Tensor:
+        """(B,) arm index (0 left, 1 right) of segment k; -1 for NAV."""
+        arm = self.SEGMENTS[k].arm
+        if arm is None:
+            return torch.full_like(self.active_arm, -1)
+        if arm == "episode":
+            return self.active_arm.clone()
+        return torch.full_like(self.active_arm, ARMS.index(arm))
+
+    # ------------------------------------------------------------------ success
+    def segment_success(self, k: int) -> torch.Tensor:
+        """(B,) bool: segment k's success criterion holds now. Implemented by each task."""
+        raise TypeError(f"{type(self).__name__} must implement segment_success(k)")
+
+    def _task_metrics(self) -> dict:
+        """Extra batched task parts for ``evaluate`` (distances, grasp flags ...)."""
+        return {}
+
+    def evaluate(self):
+        n = len(self.SEGMENTS)
+        done = torch.zeros(self.num_envs, dtype=torch.bool, device=self.device)
+        for k in range(n):
+            here = self.segment == k
+            if here.any():
+                done = torch.where(here, self.segment_success(k), done)
+        # advancing here is the task's only side effect: one segment at most per evaluation
+        self.segment = torch.where(done, self.segment + 1, self.segment).clamp(max=n)
+        return dict(success=self.segment >= n, segment=self.segment.clone(), segment_success=done,
+                    **self._task_metrics())
+
+    def compute_sparse_reward(self, obs, action, info):
+        return info["success"].float()
+
+    # ------------------------------------------------------------------ evidence
+    def _current(self, table: torch.Tensor) -> torch.Tensor:
+        k = self.segment.clamp(max=len(self.SEGMENTS) - 1)
+        return table[k, torch.arange(self.num_envs, device=self.device)]  # (B, K)
+
+    def _evidence(self, obs: dict) -> dict:
+        focal, inter = self._current(self._focal_ids), self._current(self._inter_ids)
+        segs = [obs["sensor_data"][c]["segmentation"][..., 0].to(self.device) for c in layout.CAMERAS]
+        a_f = torch.cat([ev.area_fraction(s[:, None], focal) for s in segs], -1)  # (B, 3)
+        a_i = torch.cat([ev.area_fraction(s[:, None], inter) for s in segs], -1)
+        E_cam, _, s_cam = ev.vision_evidence(a_f, a_i, self.evidence_config)
+        contact_id = obs["extra"]["tactile_contact_id"].to(self.device)
+        e_tac = ev.sparse_tactile_evidence(contact_id, torch.cat([focal, inter], -1))
+        if self.tactile_references is not None and bool(self._rich.any()):
+            img = obs["sensor_data"][layout.TACTILE]["rgb"].to(self.device)
+            refs, bg = self.tactile_references
+            phi = ev.rich_tactile_evidence(img, refs.to(self.device), bg.to(self.device))
+            rich = self._rich[self.segment.clamp(max=len(self.SEGMENTS) - 1)]
+            e_tac = torch.where(rich, phi, e_tac)
+        E, G = ev.combine(E_cam, s_cam, e_tac, self.evidence_config)
+        return dict(evidence=E, gate=G, focal_area=a_f, inter_area=a_i)
+
+    def _get_obs_with_sensor_data(self, info: dict, apply_texture_transforms: bool = True) -> dict:
+        obs = super()._get_obs_with_sensor_data(info, apply_texture_transforms)
+        info.update(self._evidence(obs))  # ManiSkill returns this same info dict from step / reset
+        info["tactile_contact"] = obs["extra"]["tactile_contact"]
+        return obs
+
+    # ------------------------------------------------------------------ snapshots
+    def _task_state(self) -> dict[str, torch.Tensor]:
+        """Bookkeeping that is not simulator state. Tasks with more (targets, goals) extend it."""
+        state = {"segment": self.segment, "active_arm": self.active_arm}
+        state |= {f"color/{k}": v for k, v in self._colors.items()}
+        state |= {f"var/{k}": v for k, v in self.task_vars.items()}
+        return state
+
+    def _set_task_state(self, state: dict[str, torch.Tensor], env_idx: torch.Tensor):
+        for key, value in state.items():
+            value = value.to(self.device)
+            if key.startswith("color/"):
+                self.set_colors(key[len("color/"):], value[env_idx], env_idx)
+            elif key.startswith("var/"):
+                self.set_var(key[len("var/"):], value[env_idx], env_idx)
+            else:
+                getattr(self, key)[env_idx] = value[env_idx].to(getattr(self, key).dtype)
+
+    def get_state_dict(self):
+        state = super().get_state_dict()
+        state["task"] = {k: v.clone() for k, v in self._task_state().items()}
+        return state
+
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
+        state = dict(state)
+        task = state.pop("task", None)
+        super().set_state_dict(state, env_idx)
+        idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx.to(self.device)
+        if task is not None:
+            self._set_task_state(task, idx)

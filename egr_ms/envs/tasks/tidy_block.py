@@ -1,0 +1,102 @@
+"""Drive to a table, pick a block with the arm on its side, drop it into the bin beside it."""
+
+from __future__ import annotations
+
+import torch
+from mani_skill.utils.registration import register_env
+
+from egr_ms.envs import room
+from egr_ms.envs.task_base import ARMS, Segment, SegmentedTask
+
+TABLE_HALF = (0.30, 0.60)
+TABLE_TOP = 0.55
+BLOCK_HALF = 0.025
+BIN_HALF = 0.09
+STANDOFF = 0.35  # base centre to the table's front edge at the work place
+COLORS = list(room.TRAIN_PALETTE)
+
+
+@register_env("EGR-TidyBlock-v0", max_episode_steps=400)
+class TidyBlockEnv(SegmentedTask):
+    """
+    **Task Description:**
+    The robot drives across the room to a table, picks a coloured block lying in front of one of its arms
+    and drops it into the bin further along the table on the same side. The other wrist camera sees only
+    the table top.
+
+    **Randomizations:**
+    - table centre x in [1.0, 1.8] m, y in [-1.0, 1.0] m, yaw in [-0.3, 0.3] rad
+    - robot start x in [-1.6, -0.6] m, y in [-1.0, 1.0] m, yaw in [-0.6, 0.6] rad
+    - side (left / right arm) uniform; block offset +-3 cm along both table axes, yaw in [-0.4, 0.4] rad;
+      bin offset +-2 cm; block colour from the training palette
+
+    **Success Conditions:**
+    - drive_to_table: base within 8 cm and 0.15 rad of the work place in front of the table
+    - pick: the active arm grasps the block and it is 4 cm above the table
+    - place: the block rests inside the bin and neither gripper holds it
+    """
+
+    SEGMENTS = (
+        Segment("drive_to_table", "NAV", focal=("table",), budget=160),
+        Segment("pick", "MAN", focal=("block",), arm="episode", budget=100),
+        Segment("place", "MAN", focal=("block",), interaction=("bin",), arm="episode", budget=100),
+    )
+    INSTRUCTION = "put the {color} block in the bin with the {arm} hand"
+
+    def _load_scene(self, options: dict):
+        room.build_room(self.scene)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        self.bin = room.build_bin(self.scene, "bin", BIN_HALF)
+        self.block = room.build_block(self.scene, "block", BLOCK_HALF, room.TRAIN_PALETTE["red"])
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            b = len(env_idx)
+            t_xy = torch.stack([self._rand(env_idx, 1.0, 1.8), self._rand(env_idx, -1.0, 1.0)], -1)
+            t_yaw = self._rand(env_idx, -0.3, 0.3)
+            room.place(self.table, torch.cat([t_xy, torch.zeros(b, 1)], -1), t_yaw)
+            side = self._randint(env_idx, 2)  # 0 left, 1 right
+            sign = 1.0 - 2.0 * side.float()  # +y for the left arm
+            front = -TABLE_HALF[0]
+            block_local = torch.stack([front + 0.17 + self._rand(env_idx, -0.03, 0.03),
+                                       sign * 0.23 + self._rand(env_idx, -0.03, 0.03)], -1)
+            bin_local = torch.stack([front + 0.17 + self._rand(env_idx, -0.02, 0.02),
+                                     sign * 0.23 + sign * 0.22 + self._rand(env_idx, -0.02, 0.02)], -1)
+            block_xy = room.local_to_world(t_xy, t_yaw, block_local)
+            bin_xy = room.local_to_world(t_xy, t_yaw, bin_local)
+            room.place(self.block, torch.cat([block_xy, torch.full((b, 1), TABLE_TOP + BLOCK_HALF)], -1),
+                       t_yaw + self._rand(env_idx, -0.4, 0.4))
+            room.place(self.bin, torch.cat([bin_xy, torch.full((b, 1), TABLE_TOP)], -1), t_yaw)
+            goal_xy = room.local_to_world(t_xy, t_yaw, torch.tensor([[front - STANDOFF, 0.0]]).expand(b, 2))
+            self.set_var("nav_goal", torch.cat([goal_xy, t_yaw[:, None]], -1), env_idx)
+            self.set_var("bin_xy", bin_xy, env_idx)
+            start = torch.stack([self._rand(env_idx, -1.6, -0.6), self._rand(env_idx, -1.0, 1.0),
+                                 self._rand(env_idx, -0.6, 0.6)], -1)
+            self._reset_robot(env_idx, start)
+            color = self._randint(env_idx, len(COLORS))
+            self.set_colors("block", room.palette_tensor([COLORS[i] for i in color.tolist()]), env_idx)
+            self.set_var("color", color, env_idx)
+            self._begin_episode(env_idx, arm=side)
+
+    def _instruction_slots(self, i: int) -> dict:
+        return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["color"][i])]}
+
+    def _grasped(self) -> torch.Tensor:
+        g = torch.stack([self.agent.is_grasping(s, self.block) for s in ARMS], -1)  # (B, 2)
+        return g.gather(1, self.active_arm[:, None])[:, 0]
+
+    def segment_success(self, k: int) -> torch.Tensor:
+        z = self.block.pose.p[:, 2]
+        if k == 0:
+            return self.base_near(self.task_vars["nav_goal"])
+        if k == 1:
+            return self._grasped() & (z > TABLE_TOP + BLOCK_HALF + 0.04)
+        in_bin = torch.linalg.norm(self.block.pose.p[:, :2] - self.task_vars["bin_xy"], dim=-1) < BIN_HALF - 0.02
+        held = torch.stack([self.agent.is_grasping(s, self.block, 0.1) for s in ARMS], -1).any(-1)
+        return in_bin & (z < TABLE_TOP + 0.08) & ~held
+
+    def _task_metrics(self) -> dict:
+        tcp = torch.stack([self.agent.tcp[s].pose.p for s in ARMS], 1)  # (B, 2, 3)
+        active_tcp = tcp[torch.arange(self.num_envs, device=self.device), self.active_arm]
+        return dict(block_grasped=self._grasped(),
+                    tcp_to_block=torch.linalg.norm(active_tcp - self.block.pose.p, dim=-1))
