@@ -78,6 +78,9 @@ def _camera_quat(pitch: float) -> list[float]:
     return [float(np.cos(pitch / 2)), 0.0, float(np.sin(pitch / 2)), 0.0]
 
 
+WRIST_QUAT = _camera_quat(0.35)  # tilted toward the fingers' centre line
+
+
 @register_agent()
 class MobileBimanual(BaseAgent):
     uid = U.ROBOT_UID
@@ -106,7 +109,7 @@ class MobileBimanual(BaseAgent):
             CameraConfig("head", pose=sapien.Pose(), width=64, height=64, fov=1.25, near=0.05, far=12,
                          entity_uid=U.HEAD_CAMERA_LINK),
             *[
-                CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], _camera_quat(0.35)),
+                CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], WRIST_QUAT),
                              width=64, height=64, fov=1.5, near=0.01, far=5, entity_uid=U.hand_link(side))
                 for side in U.SIDES
             ],
