@@ -2,11 +2,15 @@
 
 Usage:
     python -m egr_ms.bench env [--steps 200] [--json]
+    python -m egr_ms.bench tasks [--steps 100] [--json]
 
 ``env``: median (of 3 runs) control steps per second of our robot with all four sensors (head, two wrists, tactile;
 rgb+segmentation) on this machine, and in the same run ManiSkill's stock ``TwoRobotPickCube-v1`` with two
 ``panda_wristcam`` robots (3 cameras at the same 64x64 resolution). Keys: ``ours_steps_per_s``,
 ``stock_steps_per_s``, ``ratio``, plus ``ours_vec2_env_steps_per_s`` (two AsyncVectorEnv workers).
+
+``tasks``: control steps per second of every benchmark task with all sensors and its evidence hook, under
+seeded random actions. ``--json``: an object mapping task id to steps/s.
 """
 
 from __future__ import annotations
@@ -60,6 +64,17 @@ def bench_env(steps: int = 200, vec: bool = True) -> dict:
     return out
 
 
+def bench_tasks(steps: int = 100) -> dict:
+    import egr_ms.envs
+
+    out = {}
+    for task_id in egr_ms.envs.TASK_IDS:
+        env = gym.make(task_id)
+        out[task_id] = median_rate(env, steps)
+        env.close()
+    return out
+
+
 def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
     width = max(len(k) for k, _ in rows)
     print(title)
@@ -69,13 +84,17 @@ def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("name", choices=["env"], help="which benchmark")
-    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("name", choices=["env", "tasks"], help="which benchmark")
+    parser.add_argument("--steps", type=int, default=None, help="steps per measurement (env 200, tasks 100)")
     parser.add_argument("--no-vec", action="store_true", help="skip the two-worker AsyncVectorEnv figure")
     parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
     args = parser.parse_args(argv)
+    if args.name == "tasks":
+        res = bench_tasks(args.steps or 100)
+        _print_table("Task step rate on this machine (all sensors + evidence, random actions), steps/s",
+                     [(k, f"{v:.1f}") for k, v in res.items()])
     if args.name == "env":
-        res = bench_env(args.steps, vec=not args.no_vec)
+        res = bench_env(args.steps or 200, vec=not args.no_vec)
         rows = [
             (f"ours ({res['ours_sensors']} sensors), steps/s", f"{res['ours_steps_per_s']:.1f}"),
             (f"stock TwoRobotPickCube-v1 ({res['stock_sensors']} cameras), steps/s",

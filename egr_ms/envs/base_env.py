@@ -103,6 +103,24 @@ class BimanualEnv(BaseEnv):
         self.agent.reset(qpos)
         self.agent.robot.set_pose(sapien.Pose())
 
+    def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
+        """ManiSkill's ``set_state_dict``, plus the controller state its ``get_state_dict`` saves (ManiSkill
+        3.0.1 saves e.g. the torso's accumulated target but does not restore it)."""
+        super().set_state_dict(state, env_idx)
+        saved = state.get("controller")
+        if not saved:
+            return
+        for uid, ctrl_state in saved.items():
+            ctrl = self.agent.controller.controllers[uid]
+            merged = ctrl.get_state()
+            for key, value in ctrl_state.items():
+                value = value.to(merged[key].device)
+                if env_idx is None:
+                    merged[key] = value.clone()
+                else:
+                    merged[key][env_idx] = value[env_idx]
+            ctrl.set_state(merged)
+
     # ------------------------------------------------------------------ tactile
     def _setup_sensors(self, options: dict):
         super()._setup_sensors(options)

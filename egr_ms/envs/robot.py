@@ -78,7 +78,7 @@ def _camera_quat(pitch: float) -> list[float]:
     return [float(np.cos(pitch / 2)), 0.0, float(np.sin(pitch / 2)), 0.0]
 
 
-WRIST_QUAT = _camera_quat(0.35)  # tilted toward the fingers' centre line
+WRIST_QUAT = _camera_quat(-0.15)  # along the approach axis, tilted slightly forward (away from the base)
 
 
 @register_agent()
@@ -110,7 +110,7 @@ class MobileBimanual(BaseAgent):
                          entity_uid=U.HEAD_CAMERA_LINK),
             *[
                 CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], WRIST_QUAT),
-                             width=64, height=64, fov=1.5, near=0.01, far=5, entity_uid=U.hand_link(side))
+                             width=64, height=64, fov=1.2, near=0.01, far=5, entity_uid=U.hand_link(side))
                 for side in U.SIDES
             ],
             CameraConfig(layout.TACTILE, pose=sapien.Pose(), width=32, height=32, fov=TACTILE_FOV,

@@ -19,12 +19,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from egr_ms import evidence as ev
 from egr_ms import layout
 from egr_ms.envs import room
 from egr_ms.envs.base_env import BimanualEnv
+from egr_ms.envs.distractors import Distractors, scatter_offsets
 
 SKILLS = ("NAV", "MAN")
 ARMS = ("left", "right")
@@ -63,6 +65,11 @@ class SegmentedTask(BimanualEnv):
     tactile_references: torch.Tensor | None = None
 
     # ------------------------------------------------------------------ bookkeeping
+    def _load_agent(self, options: dict):
+        super()._load_agent(options)
+        # built with every task scene (ManiSkill loads the agent just before the scene); parked until used
+        self.distractors = Distractors(self.scene)
+
     def _after_reconfigure(self, options: dict):
         super()._after_reconfigure(options)
         b = self.num_envs
@@ -94,8 +101,9 @@ class SegmentedTask(BimanualEnv):
         self._rich = torch.tensor([s.touch == "rich" for s in self.SEGMENTS], device=self.device)
 
     def _begin_episode(self, env_idx: torch.Tensor, arm: torch.Tensor | None = None):
-        """Reset the bookkeeping of ``env_idx``: segment 0 and the active arm."""
+        """Reset the bookkeeping of ``env_idx``: segment 0, the active arm; distractors parked."""
         self.segment[env_idx] = 0
+        self.distractors.park(env_idx)
         if arm is not None:
             self.active_arm[env_idx] = arm.to(self.device).long()
 
@@ -131,6 +139,12 @@ class SegmentedTask(BimanualEnv):
         if name not in self.task_vars:
             self.task_vars[name] = torch.zeros(self.num_envs, *value.shape[1:], dtype=value.dtype, device=self.device)
         self.task_vars[name][env_idx] = value
+
+    def nav_goal(self, k: int) -> torch.Tensor:
+        """(B, 3) work place (x, y, yaw) of NAV segment k: task variable ``nav_goal_{k}``, or ``nav_goal``."""
+        if self.SEGMENTS[k].skill != "NAV":
+            raise ValueError(f"segment {k} ({self.SEGMENTS[k].name}) is not a NAV segment")
+        return self.task_vars.get(f"nav_goal_{k}", self.task_vars.get("nav_goal"))
 
     def base_near(self, goal: torch.Tensor, pos_tol: float = 0.08, yaw_tol: float = 0.15) -> torch.Tensor:
         """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw)."""
@@ -198,6 +212,74 @@ class SegmentedTask(BimanualEnv):
         info.update(self._evidence(obs))  # ManiSkill returns this same info dict from step / reset
         info["tactile_contact"] = obs["extra"]["tactile_contact"]
         return obs
+
+    # ------------------------------------------------------------------ distractors
+    PLACEMENTS = ("camera", "surface")
+
+    def place_distractors(self, where: str, camera: str | None = None, count: int = 2, seed: int = 0,
+                          env_idx: torch.Tensor | None = None) -> None:
+        """Put ``count`` OOD distractors into the scene (RealDistractor), after a reset or snapshot restore.
+
+        ``where="camera"``: on the surface a camera looks at (from its own position picture, so the objects
+        rest in its view whatever it sees: floor, table, shelf); ``where="surface"``: on the support of the
+        current segment's focal object, 10-16 cm from it. Call ``get_obs()`` afterwards for the new view.
+        """
+        if where not in self.PLACEMENTS:
+            raise ValueError(f"unknown distractor placement {where!r}; choose from {', '.join(self.PLACEMENTS)}")
+        if not 1 <= count <= len(self.distractors):
+            raise ValueError(f"count must be in 1..{len(self.distractors)}, got {count}")
+        idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx.to(self.device)
+        rngs = [np.random.RandomState(seed * 1000 + i) for i in idx.tolist()]
+        self.distractors.park(idx)
+        if where == "camera":
+            if camera not in layout.CAMERAS:
+                raise ValueError(f"unknown camera {camera!r}; choose from {', '.join(layout.CAMERAS)}")
+            points = self._camera_surface_points(camera, count)[idx]  # (b, count, 3)
+        else:
+            points = self._surface_points_near_focal(idx, rngs, count)
+        for k in range(count):
+            yaw = torch.tensor([r.uniform(-np.pi, np.pi) for r in rngs], dtype=torch.float32, device=self.device)
+            self.distractors.put(k, points[:, k], yaw)
+
+    def _camera_surface_points(self, camera: str, count: int) -> torch.Tensor:
+        """(B, count, 3) world points of the scene (not the robot) that the camera sees in the middle band of
+        its picture, spread left to right."""
+        cam = self.scene.sensors[camera]
+        self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
+        cam.capture()
+        data = cam.camera.get_picture(["PositionSegmentation"])[0].to(self.device)  # (B, H, W, 4), GL frame, mm
+        b, h, w = data.shape[:3]
+        own = [link.per_scene_id for link in self.agent.robot.links] + [a.per_scene_id for a in self.distractors.actors]
+        own = torch.cat([x.reshape(-1) for x in own]).to(self.device).unique()
+        seg = data[..., 3].long()
+        rows = torch.arange(h, device=self.device)
+        band = (rows >= int(0.35 * h)) & (rows <= int(0.9 * h))
+        ok = (seg > 0) & ~torch.isin(seg, own) & band[None, :, None]  # (B, H, W)
+        yy, xx = torch.meshgrid(rows.float(), torch.arange(w, device=self.device).float(), indexing="ij")
+        targets = torch.linspace(0.3, 0.7, count) if count > 1 else torch.tensor([0.5])
+        picks = []
+        for t in targets.tolist():  # nearest usable pixel to each target point (row 0.65 h, column t w)
+            d = (yy - 0.65 * h) ** 2 + (xx - t * (w - 1)) ** 2
+            d = torch.where(ok, d[None], torch.full_like(d[None], float("inf")))
+            picks.append(d.reshape(b, -1).argmin(-1))
+        flat = data[..., :3].reshape(b, -1, 3).float() / 1000.0
+        pix = torch.stack([flat[torch.arange(b), p] for p in picks], 1)  # (B, count, 3)
+        gl2world = cam.get_params()["cam2world_gl"].to(self.device)  # (B, 4, 4)
+        hom = torch.cat([pix, torch.ones_like(pix[..., :1])], -1)
+        return (gl2world[:, None] @ hom[..., None])[..., :3, 0]
+
+    def _surface_points_near_focal(self, idx: torch.Tensor, rngs, count: int) -> torch.Tensor:
+        k = int(self.segment[idx[0]].clamp(max=len(self.SEGMENTS) - 1))
+        focal = getattr(self, self.SEGMENTS[k].focal[0])
+        meshes = focal.get_collision_meshes(to_world_frame=True)
+        out = []
+        for row, i in enumerate(idx.tolist()):
+            mesh = meshes[i] if len(meshes) > 1 else meshes[0]
+            lo, hi = mesh.bounds
+            centre = (lo + hi) / 2
+            off = scatter_offsets(rngs[row], count, 0.10, 0.16)
+            out.append([[centre[0] + dx, centre[1] + dy, lo[2]] for dx, dy in off])
+        return torch.tensor(np.array(out), dtype=torch.float32, device=self.device)
 
     # ------------------------------------------------------------------ snapshots
     def _task_state(self) -> dict[str, torch.Tensor]:

@@ -88,7 +88,7 @@ class TidyBlockEnv(SegmentedTask):
     def segment_success(self, k: int) -> torch.Tensor:
         z = self.block.pose.p[:, 2]
         if k == 0:
-            return self.base_near(self.task_vars["nav_goal"])
+            return self.base_near(self.nav_goal(0))
         if k == 1:
             return self._grasped() & (z > TABLE_TOP + BLOCK_HALF + 0.04)
         in_bin = torch.linalg.norm(self.block.pose.p[:, :2] - self.task_vars["bin_xy"], dim=-1) < BIN_HALF - 0.02

@@ -1,0 +1,95 @@
+"""Drive to a table and slide a block across it onto a coloured target square with one hand."""
+
+from __future__ import annotations
+
+import torch
+from mani_skill.utils.registration import register_env
+
+from egr_ms.envs import room
+from egr_ms.envs.task_base import Segment, SegmentedTask
+
+TABLE_HALF = (0.30, 0.60)
+TABLE_TOP = 0.55
+BLOCK_HALF = 0.03
+TARGET_HALF = 0.06
+STANDOFF = 0.35  # base centre to the table's front edge at the work place
+COLORS = list(room.TRAIN_PALETTE)
+
+
+@register_env("EGR-PushBlock-v0", max_episode_steps=300)
+class PushBlockEnv(SegmentedTask):
+    """
+    **Task Description:**
+    The robot drives to a table, then pushes a block lying in front of one of its arms away from itself
+    until it sits on a coloured target square drawn on the table top (a slide, not a grasp).
+
+    **Randomizations:**
+    - table centre x in [1.0, 1.8] m, y in [-1.0, 1.0] m, yaw in [-0.3, 0.3] rad
+    - robot start x in [-1.6, -0.6] m, y in [-1.0, 1.0] m, yaw in [-0.6, 0.6] rad
+    - side (left / right arm) uniform; block 18 cm from the table edge +-2 cm, lateral +-2 cm; target
+      16-20 cm beyond the block; block and target colours: two different training palette colours
+
+    **Success Conditions:**
+    - drive_to_table: base within 8 cm and 0.15 rad of the work place in front of the table
+    - push: the block's centre lies within 4 cm of the target's centre and the block is on the table top
+    """
+
+    SEGMENTS = (
+        Segment("drive_to_table", "NAV", focal=("table",), budget=160),
+        Segment("push", "MAN", focal=("block",), interaction=("target",), arm="episode", budget=120),
+    )
+    INSTRUCTION = "push the {color} block onto the {target} square with the {arm} hand"
+
+    def _load_scene(self, options: dict):
+        room.build_room(self.scene)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        # a flat square of tape: seen by the cameras, no collision
+        self.target = room.build_compound(self.scene, "target", [([TARGET_HALF, TARGET_HALF, 0.001], [0, 0, 0.001])],
+                                          room.TRAIN_PALETTE["green"], collision=False)
+        self.block = room.build_block(self.scene, "block", BLOCK_HALF, room.TRAIN_PALETTE["red"])
+
+    def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
+        with torch.device(self.device):
+            b = len(env_idx)
+            t_xy = torch.stack([self._rand(env_idx, 1.0, 1.8), self._rand(env_idx, -1.0, 1.0)], -1)
+            t_yaw = self._rand(env_idx, -0.3, 0.3)
+            room.place(self.table, torch.cat([t_xy, torch.zeros(b, 1)], -1), t_yaw)
+            side = self._randint(env_idx, 2)  # 0 left, 1 right
+            sign = 1.0 - 2.0 * side.float()
+            front = -TABLE_HALF[0]
+            bx = front + 0.18 + self._rand(env_idx, -0.02, 0.02)
+            by = sign * 0.23 + self._rand(env_idx, -0.02, 0.02)
+            block_xy = room.local_to_world(t_xy, t_yaw, torch.stack([bx, by], -1))
+            target_xy = room.local_to_world(t_xy, t_yaw, torch.stack([bx + self._rand(env_idx, 0.16, 0.20), by], -1))
+            room.place(self.block, torch.cat([block_xy, torch.full((b, 1), TABLE_TOP + BLOCK_HALF)], -1), t_yaw)
+            room.place(self.target, torch.cat([target_xy, torch.full((b, 1), TABLE_TOP)], -1), t_yaw)
+            goal_xy = room.local_to_world(t_xy, t_yaw, torch.tensor([[front - STANDOFF, 0.0]]).expand(b, 2))
+            self.set_var("nav_goal", torch.cat([goal_xy, t_yaw[:, None]], -1), env_idx)
+            self.set_var("target_xy", target_xy, env_idx)
+            start = torch.stack([self._rand(env_idx, -1.6, -0.6), self._rand(env_idx, -1.0, 1.0),
+                                 self._rand(env_idx, -0.6, 0.6)], -1)
+            self._reset_robot(env_idx, start)
+            color = self._randint(env_idx, len(COLORS))
+            target = (color + 1 + self._randint(env_idx, len(COLORS) - 1)) % len(COLORS)  # never the block's
+            self.set_colors("block", room.palette_tensor([COLORS[i] for i in color.tolist()]), env_idx)
+            self.set_colors("target", room.palette_tensor([COLORS[i] for i in target.tolist()]), env_idx)
+            self.set_var("color", color, env_idx)
+            self.set_var("target_color", target, env_idx)
+            self._begin_episode(env_idx, arm=side)
+
+    def _instruction_slots(self, i: int) -> dict:
+        v = self.task_vars
+        return super()._instruction_slots(i) | {"color": COLORS[int(v["color"][i])],
+                                                "target": COLORS[int(v["target_color"][i])]}
+
+    def _block_to_target(self) -> torch.Tensor:
+        return torch.linalg.norm(self.block.pose.p[:, :2] - self.task_vars["target_xy"], dim=-1)
+
+    def segment_success(self, k: int) -> torch.Tensor:
+        if k == 0:
+            return self.base_near(self.nav_goal(0))
+        on_table = (self.block.pose.p[:, 2] - (TABLE_TOP + BLOCK_HALF)).abs() < 0.01
+        return (self._block_to_target() < 0.04) & on_table
+
+    def _task_metrics(self) -> dict:
+        return dict(block_to_target=self._block_to_target())
