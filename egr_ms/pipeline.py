@@ -5,8 +5,10 @@ Usage:
 
 Stages that exist so far (later issues add collect, curate, train, eval and report):
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
-- ``bench_env``: the env step-rate benchmark against ManiSkill's stock two-Panda env (``bench_env.json``).
-A stage whose output exists is skipped unless ``--force``; outputs are written atomically.
+- ``evidence``: one evidence strip per benchmark task (``evidence/<task>.png``);
+- ``bench_env``: the env step-rate benchmark against ManiSkill's stock two-Panda env (``bench_env.json``);
+- ``bench_tasks``: steps/s of every task with all sensors (``bench_tasks.json``).
+A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
 from __future__ import annotations
@@ -31,6 +33,13 @@ def stage_sensors(out: Path) -> Path:
     return Path(make_contact_sheet(str(out / "sensors.png")))
 
 
+def stage_evidence(out: Path) -> Path:
+    from egr_ms.envs.evidence_strip import main as strips
+
+    strips(["--out", str(out / "evidence")])
+    return out / "evidence"
+
+
 def stage_bench_env(out: Path) -> Path:
     from egr_ms.bench import bench_env
 
@@ -39,9 +48,26 @@ def stage_bench_env(out: Path) -> Path:
     return path
 
 
-STAGES: dict[str, tuple[str, Callable[[Path], Path]]] = {
-    "sensors": ("sensors.png", stage_sensors),
-    "bench_env": ("bench_env.json", stage_bench_env),
+def stage_bench_tasks(out: Path) -> Path:
+    from egr_ms.bench import bench_tasks
+
+    path = out / "bench_tasks.json"
+    _write_json(path, bench_tasks())
+    return path
+
+
+def _task_strips() -> list[str]:
+    from egr_ms.envs import TASK_IDS
+
+    return [f"evidence/{t}.png" for t in TASK_IDS]
+
+
+# stage -> (its output files relative to --out, the function that makes them)
+STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path], Path]]] = {
+    "sensors": (lambda: ["sensors.png"], stage_sensors),
+    "evidence": (_task_strips, stage_evidence),
+    "bench_env": (lambda: ["bench_env.json"], stage_bench_env),
+    "bench_tasks": (lambda: ["bench_tasks.json"], stage_bench_tasks),
 }
 
 
@@ -53,10 +79,10 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
-    for name, (filename, run) in STAGES.items():
-        target = out / filename
-        if target.exists() and not args.force:
-            summary[name] = ("skipped (done)", 0.0, target)
+    for name, (outputs, run) in STAGES.items():
+        targets = [out / f for f in outputs()]
+        if all(t.exists() for t in targets) and not args.force:
+            summary[name] = ("skipped (done)", 0.0, targets[0] if len(targets) == 1 else out / name)
             continue
         t0 = time.perf_counter()
         path = run(out)
@@ -69,6 +95,10 @@ def main(argv: list[str] | None = None) -> dict:
         b = json.loads(bench.read_text())
         print(f"\nenv: ours {b['ours_steps_per_s']:.1f} steps/s, stock {b['stock_steps_per_s']:.2f} steps/s, "
               f"ratio {b['ratio']:.1f}x")
+    tasks = out / "bench_tasks.json"
+    if tasks.exists():
+        for task_id, sps in json.loads(tasks.read_text()).items():
+            print(f"  {task_id:<24} {sps:6.1f} steps/s")
     return summary
 
 

@@ -15,11 +15,25 @@ fi
 # Re-install only when the dependency list changed since the last successful install.
 if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   echo "[setup] installing packages (first run takes a few minutes)"
-  "$VENV/bin/python" -m pip install -q --upgrade pip
+  pip_install() {
+    # on failure print everything; on success only what is not the noise of the local index mirrors
+    # and setuptools' deprecation banners
+    local log
+    log=$(mktemp)
+    if ! "$VENV/bin/python" -m pip install -q --progress-bar off "$@" >"$log" 2>&1; then
+      cat "$log" >&2
+      rm -f "$log"
+      return 1
+    fi
+    grep -v -E "is ignored: it is neither|Warning|^ +(!!|\*+|corresp|with strategy|Please|By 20|See https|name as your|Editable)|^ *$" \
+      "$log" || true
+    rm -f "$log"
+  }
+  pip_install --upgrade pip
   # torch first: mani-skill pulls torch through pytorch_kinematics, and an unpinned torch resolves to
   # a multi-GB CUDA build; torch==2.13.0 takes the CPU wheel.
-  "$VENV/bin/python" -m pip install -q "torch==2.13.0"
-  "$VENV/bin/python" -m pip install -q -e ".[dev]"
+  pip_install "torch==2.13.0"
+  pip_install -e ".[dev]"
   touch "$STAMP"
 fi
 

@@ -95,11 +95,13 @@ class BimanualEnv(BaseEnv):
                                       body_type="static", initial_pose=sapien.Pose([0, 0, -0.01]))
         return self.floor
 
-    def _reset_robot(self, env_idx: torch.Tensor, base_xy_yaw: torch.Tensor | None = None, torso: float = 0.0):
+    def _reset_robot(self, env_idx: torch.Tensor, base_xy_yaw: torch.Tensor | None = None, torso: float = 0.0,
+                     arm_pose: dict[str, float] | None = None):
+        """Put the robot of ``env_idx`` at rest at base pose (b, 3), torso lift and arm pose (default rest)."""
         b = len(env_idx)
         if base_xy_yaw is None:
             base_xy_yaw = torch.zeros(b, 3, device=self.device)
-        qpos = self.agent.rest_qpos(base_xy_yaw, torso)
+        qpos = self.agent.rest_qpos(base_xy_yaw, torso, arm_pose)
         self.agent.reset(qpos)
         self.agent.robot.set_pose(sapien.Pose())
 

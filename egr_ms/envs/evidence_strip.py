@@ -74,7 +74,7 @@ def task_strip(task_id: str, seed: int = 0, size: int = 160) -> np.ndarray:
         rows = [frame_row(obs, info, "reset | head", size)]
         for k, seg in enumerate(u.SEGMENTS):
             if seg.skill == "NAV":
-                u.agent.robot.set_qpos(u.agent.rest_qpos(u.nav_goal(k)))
+                u.agent.set_base_pose(u.nav_goal(k))
                 obs, _, _, _, info = env.step(np.zeros(layout.ACTION_DIM, np.float32))
             else:
                 side = ARMS[int(u.segment_arm(k)[0])]

@@ -163,8 +163,11 @@ class MobileBimanual(BaseAgent):
     def joint_index(self, name: str) -> int:
         return self._qidx[name]
 
-    def rest_qpos(self, base_xy_yaw: torch.Tensor | None = None, torso: float = 0.0) -> torch.Tensor:
-        """(B, n_joints) rest configuration; ``base_xy_yaw`` is (B, 3)."""
+    def rest_qpos(self, base_xy_yaw: torch.Tensor | None = None, torso: float = 0.0,
+                  arm_pose: dict[str, float] | None = None) -> torch.Tensor:
+        """(B, n_joints) rest configuration; ``base_xy_yaw`` is (B, 3); ``arm_pose`` (joint suffix -> angle,
+        default ``REST_ARM``) sets both arms."""
+        arm_pose = REST_ARM if arm_pose is None else arm_pose
         b = self.scene.num_envs if base_xy_yaw is None else len(base_xy_yaw)
         q = torch.zeros(b, len(self._qidx), device=self.device)
         if base_xy_yaw is not None:
@@ -172,11 +175,18 @@ class MobileBimanual(BaseAgent):
                 q[:, self._qidx[name]] = base_xy_yaw[:, k]
         q[:, self._qidx[U.TORSO_JOINT]] = torso
         for side in U.SIDES:
-            for joint, value in zip(U.arm_joint_names(side), REST_ARM.values(), strict=True):
-                q[:, self._qidx[joint]] = value
+            for name, value in arm_pose.items():
+                q[:, self._qidx[f"{side}_{name}_joint"]] = value
             for joint in U.finger_joint_names(side):
                 q[:, self._qidx[joint]] = U.FINGER_RANGE[1]
         return q
+
+    def set_base_pose(self, base_xy_yaw: torch.Tensor) -> None:
+        """Teleport the base to (B, 3) x, y, yaw, keeping every other joint where it is."""
+        q = self.robot.get_qpos().clone()
+        for k, name in enumerate(U.BASE_JOINTS):
+            q[:, self._qidx[name]] = base_xy_yaw[:, k]
+        self.robot.set_qpos(q)
 
     @property
     def base_pose(self) -> torch.Tensor:
@@ -217,14 +227,18 @@ class MobileBimanual(BaseAgent):
     def is_touching(self, side: str, actor, min_force: float = 1e-3) -> torch.Tensor:
         """(B,) bool: a finger (or, on the right, the tactile pad) of ``side`` touches ``actor``."""
         links = self.fingers[side] + ([self.tactile_link] if side == "right" else [])
-        forces = [self.scene.get_pairwise_contact_forces(link, actor) for link in links]
-        return torch.stack([torch.linalg.norm(f, dim=-1) for f in forces], 0).amax(0) > min_force
+        return torch.stack([self._force(link, actor) for link in links], 0).amax(0) > min_force
+
+    def _force(self, link, actor) -> torch.Tensor:
+        return torch.linalg.norm(self.scene.get_pairwise_contact_forces(link, actor), dim=-1)
 
     def is_grasping(self, side: str, actor, min_force: float = 0.5) -> torch.Tensor:
-        """(B,) bool: both fingers of ``side`` press on ``actor`` (ManiSkill's Panda test, without the angle)."""
-        forces = [torch.linalg.norm(self.scene.get_pairwise_contact_forces(f, actor), dim=-1)
-                  for f in self.fingers[side]]
-        return (forces[0] >= min_force) & (forces[1] >= min_force)
+        """(B,) bool: both jaws of ``side`` press on ``actor`` (ManiSkill's Panda test, without the angle).
+        On the right, the tactile pad at finger1's tip counts as part of that jaw."""
+        f1, f2 = (self._force(f, actor) for f in self.fingers[side])
+        if side == "right":
+            f1 = torch.maximum(f1, self._force(self.tactile_link, actor))
+        return (f1 >= min_force) & (f2 >= min_force)
 
     def is_static(self, threshold: float = 0.2) -> torch.Tensor:
         qvel = self.robot.get_qvel()

@@ -48,6 +48,10 @@ PAD_HALF = 0.011  # half side of the square gel
 PAD_DEPTH = 0.012  # from the camera plane (pad back) to the gel's outer surface
 PAD_INDENT = 0.002  # the rigid collision surface sits this far behind the gel surface
 PAD_BACK_X = FINGER_LEN  # pad starts at the finger's tip (finger link frame)
+FINGER_HALF_WIDTH = 0.006  # finger box half extent along the closing direction
+# The pad is wider than the finger: shift it outward so its inner face is flush with the finger's and a
+# grasped object still meets the finger (finger1 opens toward +y).
+PAD_Y = PAD_HALF - FINGER_HALF_WIDTH
 
 ARM_JOINTS = ("yaw", "shoulder", "elbow", "forearm_roll", "wrist_pitch", "wrist_roll")
 SIDES = ("left", "right")
@@ -180,8 +184,9 @@ def _arm(side: str, parent: str, shoulder_xyz: tuple) -> list[str]:
     finger_x = WRIST + HAND
     for k, sign in ((1, 1.0), (2, -1.0)):
         name = f"{p}finger{k}"
-        visuals = [Shape("box", (FINGER_LEN, 0.012, 0.03), (FINGER_LEN / 2, 0, 0), color="finger")]
-        collisions = [Shape("box", (FINGER_LEN, 0.012, 0.03), (FINGER_LEN / 2, 0, 0))]
+        size = (FINGER_LEN, 2 * FINGER_HALF_WIDTH, 0.03)
+        visuals = [Shape("box", size, (FINGER_LEN / 2, 0, 0), color="finger")]
+        collisions = [Shape("box", size, (FINGER_LEN / 2, 0, 0))]
         out.append(_link(name, visuals, collisions, 0.1))
         # finger joints open symmetrically: +q moves finger1 to +y and finger2 to -y
         out.append(_joint(f"{name}_joint", "prismatic", hand_link(side), name, (finger_x, 0, 0),
@@ -203,7 +208,7 @@ def _tactile_pad(finger: str) -> list[str]:
     col = Shape("box", (col_len, 2 * PAD_HALF, 2 * PAD_HALF), (col_len / 2, 0, 0))
     return [
         _link(TACTILE_LINK, [vis], [col], 0.05),
-        _joint("right_tactile_joint", "fixed", finger, TACTILE_LINK, (PAD_BACK_X, 0.0, 0.0)),
+        _joint("right_tactile_joint", "fixed", finger, TACTILE_LINK, (PAD_BACK_X, PAD_Y, 0.0)),
     ]
 
 

@@ -1,5 +1,5 @@
 """Benchmark tasks, one file each. Importing this package registers them."""
 
-from egr_ms.envs.tasks import push_block, tidy_block  # noqa: F401
+from egr_ms.envs.tasks import press_button, push_block, shelf_reach, tidy_block  # noqa: F401
 
-TASK_IDS: tuple[str, ...] = ("EGR-TidyBlock-v0", "EGR-PushBlock-v0")
+TASK_IDS: tuple[str, ...] = ("EGR-TidyBlock-v0", "EGR-PushBlock-v0", "EGR-ShelfReach-v0", "EGR-PressButton-v0")
