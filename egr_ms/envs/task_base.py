@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 import torch
+from mani_skill.sensors.camera import CameraConfig
+from mani_skill.utils import sapien_utils
 
 from egr_ms import evidence as ev
 from egr_ms import layout
@@ -63,6 +65,12 @@ class SegmentedTask(BimanualEnv):
     evidence_config = ev.DEFAULT
     # tactile references for rich-contact segments: (R, D) unit signatures and the unpressed image
     tactile_references: torch.Tensor | None = None
+
+    @property
+    def _default_human_render_camera_configs(self):
+        # every task lives in the same room: look down at it from above the -y wall
+        pose = sapien_utils.look_at([0.0, -4.2, 4.4], [0.0, -0.3, 0.0])
+        return CameraConfig("render_camera", pose, 320, 320, 1.2, 0.01, 20)
 
     # ------------------------------------------------------------------ bookkeeping
     def _load_agent(self, options: dict):
@@ -141,16 +149,45 @@ class SegmentedTask(BimanualEnv):
         self.task_vars[name][env_idx] = value
 
     def nav_goal(self, k: int) -> torch.Tensor:
-        """(B, 3) work place (x, y, yaw) of NAV segment k: task variable ``nav_goal_{k}``, or ``nav_goal``."""
+        """(B, 3) work place (x, y, yaw) of segment k, a NAV segment: task variable ``nav_goal_{j}`` for the
+        task's j-th NAV segment (counting from 0), or ``nav_goal`` in a task with one."""
         if self.SEGMENTS[k].skill != "NAV":
             raise ValueError(f"segment {k} ({self.SEGMENTS[k].name}) is not a NAV segment")
-        return self.task_vars.get(f"nav_goal_{k}", self.task_vars.get("nav_goal"))
+        j = sum(s.skill == "NAV" for s in self.SEGMENTS[:k])
+        return self.task_vars.get(f"nav_goal_{j}", self.task_vars.get("nav_goal"))
+
+    def base_to_work_place(self) -> torch.Tensor:
+        """(B,) base distance to the work place of the current segment (a MAN segment's is that of the NAV
+        segment before it; zero before any NAV segment)."""
+        goals, last = [], torch.zeros(self.num_envs, 3, device=self.device)
+        for k, seg in enumerate(self.SEGMENTS):
+            last = self.nav_goal(k) if seg.skill == "NAV" else last
+            goals.append(last)
+        if not any(s.skill == "NAV" for s in self.SEGMENTS):
+            return torch.zeros(self.num_envs, device=self.device)
+        k = self.segment.clamp(max=len(self.SEGMENTS) - 1)
+        goal = torch.stack(goals)[k, torch.arange(self.num_envs, device=self.device)]
+        return torch.linalg.norm(self.agent.base_pose[:, :2] - goal[:, :2], dim=-1)
 
     def base_near(self, goal: torch.Tensor, pos_tol: float = 0.08, yaw_tol: float = 0.15) -> torch.Tensor:
         """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw)."""
         base = self.agent.base_pose
         dyaw = torch.remainder(base[:, 2] - goal[:, 2] + torch.pi, 2 * torch.pi) - torch.pi
         return (torch.linalg.norm(base[:, :2] - goal[:, :2], dim=-1) < pos_tol) & (dyaw.abs() < yaw_tol)
+
+    def grasped_by_active_arm(self, actor, min_force: float = 0.5) -> torch.Tensor:
+        """(B,) bool: the episode's active arm grasps ``actor``."""
+        g = torch.stack([self.agent.is_grasping(s, actor, min_force) for s in ARMS], -1)  # (B, 2)
+        return g.gather(1, self.active_arm[:, None])[:, 0]
+
+    def held_by_any_arm(self, actor, min_force: float = 0.1) -> torch.Tensor:
+        """(B,) bool: either gripper still holds ``actor`` (a place is only done once it is released)."""
+        return torch.stack([self.agent.is_grasping(s, actor, min_force) for s in ARMS], -1).any(-1)
+
+    def active_tcp(self) -> torch.Tensor:
+        """(B, 3) world position of the active arm's tool centre."""
+        tcp = torch.stack([self.agent.tcp[s].pose.p for s in ARMS], 1)  # (B, 2, 3)
+        return tcp[torch.arange(self.num_envs, device=self.device), self.active_arm]
 
     def segment_arm(self, k: int) -> torch.Tensor:
         """(B,) arm index (0 left, 1 right) of segment k; -1 for NAV."""

@@ -8,7 +8,7 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 
 from egr_ms.envs import room
-from egr_ms.envs.task_base import ARMS, Segment, SegmentedTask
+from egr_ms.envs.task_base import Segment, SegmentedTask
 
 SHELF_HALF_W = 0.45
 SHELF_DEPTH = 0.30
@@ -99,10 +99,6 @@ class ShelfReachEnv(SegmentedTask):
     def _instruction_slots(self, i: int) -> dict:
         return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["color"][i])]}
 
-    def _grasped(self) -> torch.Tensor:
-        g = torch.stack([self.agent.is_grasping(s, self.can) for s in ARMS], -1)  # (B, 2)
-        return g.gather(1, self.active_arm[:, None])[:, 0]
-
     def _pulled(self) -> torch.Tensor:
         """(B,) how far the can has come out of the cell toward the robot (along the shelf's -x axis)."""
         yaw = self.task_vars["nav_goal"][:, 2]
@@ -111,13 +107,11 @@ class ShelfReachEnv(SegmentedTask):
 
     def segment_success(self, k: int) -> torch.Tensor:
         if k == 0:
-            return self.base_near(self.task_vars["nav_goal"])
+            return self.base_near(self.nav_goal(0))
         if k == 1:
-            return self._grasped()
-        return self._grasped() & (self._pulled() >= PULL)
+            return self.grasped_by_active_arm(self.can)
+        return self.grasped_by_active_arm(self.can) & (self._pulled() >= PULL)
 
     def _task_metrics(self) -> dict:
-        tcp = torch.stack([self.agent.tcp[s].pose.p for s in ARMS], 1)  # (B, 2, 3)
-        active_tcp = tcp[torch.arange(self.num_envs, device=self.device), self.active_arm]
-        return dict(can_grasped=self._grasped(), can_pulled=self._pulled(),
-                    tcp_to_can=torch.linalg.norm(active_tcp - self.can.pose.p, dim=-1))
+        return dict(can_grasped=self.grasped_by_active_arm(self.can), can_pulled=self._pulled(),
+                    tcp_to_can=torch.linalg.norm(self.active_tcp() - self.can.pose.p, dim=-1))

@@ -6,7 +6,7 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from egr_ms.envs import room
-from egr_ms.envs.task_base import ARMS, Segment, SegmentedTask
+from egr_ms.envs.task_base import Segment, SegmentedTask
 
 TABLE_HALF = (0.30, 0.60)
 TABLE_TOP = 0.55
@@ -81,22 +81,15 @@ class TidyBlockEnv(SegmentedTask):
     def _instruction_slots(self, i: int) -> dict:
         return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["color"][i])]}
 
-    def _grasped(self) -> torch.Tensor:
-        g = torch.stack([self.agent.is_grasping(s, self.block) for s in ARMS], -1)  # (B, 2)
-        return g.gather(1, self.active_arm[:, None])[:, 0]
-
     def segment_success(self, k: int) -> torch.Tensor:
         z = self.block.pose.p[:, 2]
         if k == 0:
             return self.base_near(self.nav_goal(0))
         if k == 1:
-            return self._grasped() & (z > TABLE_TOP + BLOCK_HALF + 0.04)
+            return self.grasped_by_active_arm(self.block) & (z > TABLE_TOP + BLOCK_HALF + 0.04)
         in_bin = torch.linalg.norm(self.block.pose.p[:, :2] - self.task_vars["bin_xy"], dim=-1) < BIN_HALF - 0.02
-        held = torch.stack([self.agent.is_grasping(s, self.block, 0.1) for s in ARMS], -1).any(-1)
-        return in_bin & (z < TABLE_TOP + 0.08) & ~held
+        return in_bin & (z < TABLE_TOP + 0.08) & ~self.held_by_any_arm(self.block)
 
     def _task_metrics(self) -> dict:
-        tcp = torch.stack([self.agent.tcp[s].pose.p for s in ARMS], 1)  # (B, 2, 3)
-        active_tcp = tcp[torch.arange(self.num_envs, device=self.device), self.active_arm]
-        return dict(block_grasped=self._grasped(),
-                    tcp_to_block=torch.linalg.norm(active_tcp - self.block.pose.p, dim=-1))
+        return dict(block_grasped=self.grasped_by_active_arm(self.block),
+                    tcp_to_block=torch.linalg.norm(self.active_tcp() - self.block.pose.p, dim=-1))
