@@ -95,7 +95,13 @@ def rich_tactile_evidence(image: torch.Tensor, references: torch.Tensor, backgro
 
 
 def combine(E_cam: torch.Tensor, s_cam: torch.Tensor, E_tac: torch.Tensor, cfg: EvidenceConfig = DEFAULT):
-    """Stack camera and tactile evidence into (B, C + 1) and recompute the gate over all sensors."""
-    E = torch.cat([E_cam, E_tac[:, None]], -1)
+    """Stack camera and tactile evidence into (B, C + 1) and recompute the gate over all sensors.
+
+    Where no camera passes the vision gate (max s <= eps_global) the camera evidence is set to 0: the
+    paper's gate would switch the losses off on such a frame, but the tactile score can keep it open, and
+    the cross-camera normalisation would otherwise turn one stray pixel into E = 1.
+    """
+    seen = (s_cam.amax(-1, keepdim=True) > cfg.eps_global).float()
+    E = torch.cat([E_cam * seen, E_tac[:, None]], -1)
     G = torch.maximum(s_cam.amax(-1), E_tac) > cfg.eps_global
     return E, G

@@ -84,3 +84,14 @@ def test_combine_gates_on_any_sensor():
     E, G = ev.combine(E_cam, s_cam, torch.tensor([0.8, 0.0]))
     assert E.shape == (2, 4) and E[0, 3] == 0.8
     assert G.tolist() == [True, False]
+
+
+def test_camera_evidence_is_zero_when_no_camera_passes_the_vision_gate():
+    # one stray focal pixel in a 64x64 head camera: below eps_global, so not evidence, even though the
+    # normalisation alone would give E = 1 and the tactile score keeps the gate open
+    a_f = torch.tensor([[1 / 4096, 0.0, 0.0]])
+    E_cam, G_cam, s = ev.vision_evidence(a_f, torch.zeros_like(a_f))
+    assert float(E_cam[0, 0]) > 0.99 and not bool(G_cam[0])
+    E, G = ev.combine(E_cam, s, torch.tensor([0.9]))
+    assert E[0].tolist() == [0.0, 0.0, 0.0, 0.9] or torch.allclose(E[0], torch.tensor([0.0, 0.0, 0.0, 0.9]))
+    assert G.tolist() == [True]

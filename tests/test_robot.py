@@ -8,7 +8,7 @@ import torch
 import egr_ms.envs  # noqa: F401
 from egr_ms import layout
 from egr_ms.envs.robot_urdf import TORSO_JOINT, arm_joint_names
-from egr_ms.envs.sensor_check import drive_right_pad
+from egr_ms.envs.scripted import servo_pad
 
 
 @pytest.fixture(scope="module")
@@ -141,10 +141,10 @@ def test_tactile_image_and_contact_respond_to_pressing(env):
     images = {}
     for name, probe in u.probes.items():
         env.reset(seed=0)
-        p = np.asarray(u.probe_pose(name).p)
-        obs = drive_right_pad(u, p + [0, 0, 0.03], steps=25)
+        p = torch.tensor(u.probe_pose(name).p, dtype=torch.float32)
+        obs, _ = servo_pad(u, p + torch.tensor([0, 0, 0.03]), steps=25)
         assert not bool(obs["extra"]["tactile_contact"][0]), f"contact above the {name} probe"
-        obs = drive_right_pad(u, p - [0, 0, 0.004], steps=25)
+        obs, _ = servo_pad(u, p - torch.tensor([0, 0, 0.004]), steps=25)
         assert bool(obs["extra"]["tactile_contact"][0]), f"no contact on the {name} probe"
         assert int(obs["extra"]["tactile_contact_id"][0]) == int(probe.per_scene_id[0])
         images[name] = obs["sensor_data"][layout.TACTILE]["rgb"][0].float()

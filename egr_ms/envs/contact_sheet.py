@@ -14,9 +14,10 @@ import logging
 
 import gymnasium as gym
 import numpy as np
+import torch
 
 from egr_ms import layout, viz
-from egr_ms.envs.sensor_check import drive_right_pad
+from egr_ms.envs.scripted import servo_pad
 
 log = logging.getLogger(__name__)
 
@@ -40,9 +41,9 @@ def make_contact_sheet(out: str, size: int = 160, seed: int = 0) -> str:
         rows = [sensor_row(obs, "rest", size)]
         for probe in ("flat", "edge", "bump"):
             obs, _ = env.reset(seed=seed)
-            p = np.asarray(u.probe_pose(probe).p)
-            drive_right_pad(u, p + [0, 0, 0.03], steps=25)
-            obs = drive_right_pad(u, p - [0, 0, 0.004], steps=25)
+            p = torch.tensor(u.probe_pose(probe).p, dtype=torch.float32)
+            servo_pad(u, p + torch.tensor([0, 0, 0.03]), steps=25)
+            obs, _ = servo_pad(u, p - torch.tensor([0, 0, 0.004]), steps=25)
             contact = bool(obs["extra"]["tactile_contact"][0])
             rows.append(sensor_row(obs, f"{probe} {'contact' if contact else 'no contact'}", size))
     finally:

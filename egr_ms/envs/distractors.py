@@ -82,9 +82,7 @@ def axis_hits_plane(cam_pose: Pose, plane_z: torch.Tensor, max_dist: float = 3.0
     Returns ``(points (B, 3), hit (B,) bool)``; no hit when the camera looks away from the plane or the
     point is farther than ``max_dist``.
     """
-    q = cam_pose.q
-    w, x, y, z = q.unbind(-1)
-    forward = torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)  # R @ e_x
+    forward = room.quat_x_axis(cam_pose.q)
     origin = cam_pose.p
     t = (plane_z - origin[:, 2]) / forward[:, 2].clamp(max=-1e-6)
     hit = (forward[:, 2] < -1e-3) & (t > 0) & (t < max_dist)

@@ -21,7 +21,7 @@ import torch
 
 import egr_ms.envs
 from egr_ms import layout, viz
-from egr_ms.envs.robot import EE_STEP
+from egr_ms.envs.scripted import servo_tcp
 from egr_ms.envs.task_base import ARMS, SegmentedTask
 
 
@@ -49,23 +49,6 @@ def frame_row(obs: dict, info: dict, title: str, size: int) -> list[np.ndarray]:
     return row
 
 
-def servo_arm(env, u: SegmentedTask, side: str, target: torch.Tensor, steps: int = 25):
-    """Move one arm's tool centre toward a world target with EE-delta actions (base frame = torso frame axes)."""
-    obs = info = None
-    sl = layout.ARM_SLICES[side]
-    for _ in range(steps):
-        tcp = u.agent.tcp[side].pose.p[0]
-        yaw = float(u.agent.base_pose[0, 2])
-        d = (target - tcp).cpu().numpy()
-        c, s = np.cos(yaw), np.sin(yaw)
-        local = np.array([c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]])
-        a = np.zeros(layout.ACTION_DIM, np.float32)
-        a[sl] = np.clip(local / EE_STEP, -1, 1)
-        a[layout.LEFT_GRIPPER] = a[layout.RIGHT_GRIPPER] = layout.GRIPPER_OPEN
-        obs, _, _, _, info = env.step(a)
-    return obs, info
-
-
 def task_strip(task_id: str, seed: int = 0, size: int = 160) -> np.ndarray:
     env = gym.make(task_id)
     try:
@@ -79,7 +62,7 @@ def task_strip(task_id: str, seed: int = 0, size: int = 160) -> np.ndarray:
             else:
                 side = ARMS[int(u.segment_arm(k)[0])]
                 goal = getattr(u, (seg.interaction or seg.focal)[0]).pose.p[0]
-                obs, info = servo_arm(env, u, side, goal + torch.tensor([0.0, 0.0, 0.06]))
+                obs, info = servo_tcp(u, side, goal + torch.tensor([0.0, 0.0, 0.06]), 25)
             verb = "at work place" if seg.skill == "NAV" else "reaching"
             rows.append(frame_row(obs, info, f"{k}:{seg.name} {verb}", size))
         instruction = u.instructions[0]

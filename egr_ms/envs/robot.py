@@ -28,6 +28,7 @@ from mani_skill.sensors.camera import CameraConfig
 
 from egr_ms import layout
 from egr_ms.envs import robot_urdf as U
+from egr_ms.envs import room
 
 CONTROL_MODES = ("pd_ee_delta_pos", "pd_joint_delta_pos")
 
@@ -215,6 +216,11 @@ class MobileBimanual(BaseAgent):
         w, qx, qy, qz = world[:, 3:].unbind(-1)
         q = torch.stack([hc * w + hs * qz, hc * qx + hs * qy, hc * qy - hs * qx, hc * qz - hs * w], -1)
         return torch.cat([p, q], -1)
+
+    def gel_centre(self) -> torch.Tensor:
+        """(B, 3) world position of the centre of the tactile pad's undeformed gel surface."""
+        pose = self.tactile_link.pose
+        return pose.p + U.PAD_DEPTH * room.quat_x_axis(pose.q)
 
     def get_proprioception(self):
         obs = super().get_proprioception()

@@ -35,6 +35,7 @@ WALL = (0.82, 0.80, 0.74, 1.0)
 # while driving, a view that carries no task signal but correlates with progress in homogeneous demos.
 FLOOR_TONES = ((0.60, 0.55, 0.48, 1.0), (0.42, 0.38, 0.33, 1.0))
 
+COLOR_NAMES = tuple(TRAIN_PALETTE)
 ROOM_HALF = 3.0  # the room spans [-3, 3] m in x and y
 
 
@@ -99,6 +100,13 @@ def yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.cos(yaw / 2), torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2)], -1)
 
 
+def quat_x_axis(q: torch.Tensor) -> torch.Tensor:
+    """(B, 3) the x axis (R @ e_x) of (B, 4) wxyz rotations: a SAPIEN camera's view direction, the pad's
+    outward normal."""
+    w, x, y, z = q.unbind(-1)
+    return torch.stack([1 - 2 * (y * y + z * z), 2 * (x * y + w * z), 2 * (x * z - w * y)], -1)
+
+
 def place(actor: Actor, xyz: torch.Tensor, yaw: torch.Tensor | None = None) -> None:
     """Set (B,) poses from (B, 3) positions and optional (B,) yaws."""
     if yaw is None:
@@ -110,6 +118,15 @@ def local_to_world(origin_xy: torch.Tensor, yaw: torch.Tensor, local: torch.Tens
     """(B, 2) world xy of points given in a frame at ``origin_xy`` turned by ``yaw``; local is (B, 2)."""
     c, s = torch.cos(yaw), torch.sin(yaw)
     return origin_xy + torch.stack([c * local[:, 0] - s * local[:, 1], s * local[:, 0] + c * local[:, 1]], -1)
+
+
+def work_place(origin_xy: torch.Tensor, yaw: torch.Tensor, local_x: float, local_y=0.0) -> torch.Tensor:
+    """(B, 3) base pose (x, y, yaw) at (local_x, local_y) in the frame of a piece of furniture at
+    ``origin_xy`` turned by ``yaw``, facing the way it faces (the robot looks along the furniture's +x)."""
+    b = origin_xy.shape[0]
+    local = torch.stack([torch.full((b,), float(local_x), device=origin_xy.device),
+                         torch.as_tensor(local_y, dtype=torch.float32, device=origin_xy.device).expand(b)], -1)
+    return torch.cat([local_to_world(origin_xy, yaw, local), yaw[:, None]], -1)
 
 
 def set_color(actor: Actor, rgba: torch.Tensor, env_idx: torch.Tensor) -> None:

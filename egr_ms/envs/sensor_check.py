@@ -96,23 +96,3 @@ class SensorCheckEnv(BimanualEnv):
     def _get_obs_extra(self, info: dict):
         return dict()
 
-
-def drive_right_pad(env, target: np.ndarray, steps: int = 40) -> dict:
-    """Servo the right gripper's tactile pad surface to ``target`` (world xyz) with EE-delta actions.
-
-    Works on the unwrapped ``SensorCheckEnv`` with one env (the scripted motions of the contact sheet and the
-    tests); returns the last observation.
-    """
-    from egr_ms import layout
-    from egr_ms.envs.robot import EE_STEP
-    from egr_ms.envs.robot_urdf import PAD_DEPTH
-
-    pad = env.agent.tactile_link
-    obs = None
-    for _ in range(steps):
-        surface = pad.pose.p[0].cpu().numpy() - np.array([0.0, 0.0, PAD_DEPTH])  # the pad faces down here
-        action = np.zeros(layout.ACTION_DIM, np.float32)
-        action[layout.RIGHT_ARM] = np.clip((target - surface) / EE_STEP, -1, 1)
-        action[layout.LEFT_GRIPPER] = action[layout.RIGHT_GRIPPER] = layout.GRIPPER_OPEN
-        obs, *_ = env.step(action)
-    return obs

@@ -62,6 +62,7 @@ class Segment:
 class SegmentedTask(BimanualEnv):
     SEGMENTS: tuple[Segment, ...] = ()
     INSTRUCTION: str = ""  # format string over the episode's ``instruction_slots``
+    COLOR_SLOTS: dict[str, str] = {}  # instruction field -> task variable with a palette index (``draw_colors``)
     evidence_config = ev.DEFAULT
     # tactile references for rich-contact segments: (R, D) unit signatures and the unpressed image
     tactile_references: torch.Tensor | None = None
@@ -117,7 +118,8 @@ class SegmentedTask(BimanualEnv):
 
     def _instruction_slots(self, i: int) -> dict:
         """Values for ``INSTRUCTION``'s fields in env i, from task variables (so snapshots restore them)."""
-        return {"arm": ARMS[int(self.active_arm[i])]}
+        slots = {"arm": ARMS[int(self.active_arm[i])]}
+        return slots | {k: room.COLOR_NAMES[int(self.task_vars[v][i])] for k, v in self.COLOR_SLOTS.items()}
 
     @property
     def instructions(self) -> list[str]:
@@ -133,6 +135,22 @@ class SegmentedTask(BimanualEnv):
         """(b,) integers in [0, n) from the per-env episode RNGs."""
         x = self._batched_episode_rng[env_idx.cpu().numpy()].randint(0, n)
         return torch.as_tensor(x, dtype=torch.long, device=self.device)
+
+    def _rand_pose(self, env_idx: torch.Tensor, x: tuple, y: tuple, yaw: tuple) -> torch.Tensor:
+        """(b, 3) planar poses (x, y, yaw) drawn uniformly from the given ranges."""
+        return torch.stack([self._rand(env_idx, *x), self._rand(env_idx, *y), self._rand(env_idx, *yaw)], -1)
+
+    def draw_colors(self, env_idx: torch.Tensor, var: str, actors: tuple[str, ...],
+                    avoid: torch.Tensor | None = None) -> torch.Tensor:
+        """Draw a training-palette colour per env (never ``avoid``'s), paint ``actors`` with it and keep its
+        index in task variable ``var`` (for the instruction and snapshots). Returns the (b,) indices."""
+        n = len(room.COLOR_NAMES)
+        idx = self._randint(env_idx, n) if avoid is None else (avoid + 1 + self._randint(env_idx, n - 1)) % n
+        rgba = room.palette_tensor([room.COLOR_NAMES[i] for i in idx.tolist()])
+        for name in actors:
+            self.set_colors(name, rgba, env_idx)
+        self.set_var(var, idx, env_idx)
+        return idx
 
     def set_colors(self, name: str, rgba: torch.Tensor, env_idx: torch.Tensor):
         """Colour actor attribute ``name`` per env and remember it for snapshots."""

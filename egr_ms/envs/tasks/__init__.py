@@ -1,6 +1,15 @@
 """Benchmark tasks, one file each. Importing this package registers them."""
 
-from egr_ms.envs.tasks import cross_room, fetch_deliver, press_button, push_block, shelf_reach, tidy_block  # noqa: F401
+from egr_ms.envs.tasks import (  # noqa: F401
+    board_crack,
+    cross_room,
+    fetch_deliver,
+    press_button,
+    push_block,
+    rod_code,
+    shelf_reach,
+    tidy_block,
+)
 
 TASK_IDS: tuple[str, ...] = (
     "EGR-TidyBlock-v0",
@@ -9,4 +18,6 @@ TASK_IDS: tuple[str, ...] = (
     "EGR-PressButton-v0",
     "EGR-CrossRoom-v0",
     "EGR-FetchDeliver-v0",
+    "EGR-BoardCrack-v0",
+    "EGR-RodCode-v0",
 )

@@ -26,7 +26,6 @@ REACH = 0.565  # base centre to the drawer front at the work place: the hand fro
 # tighter than the default 8 cm: 5 cm short still leaves room to push the drawer in 3 cm.
 CAB_POS_TOL = 0.05
 ARM_Y = 0.23  # lateral offset of each arm's rest TCP from the base centre
-COLORS = list(room.TRAIN_PALETTE)
 
 
 def _build_cabinet(scene) -> Actor:
@@ -79,6 +78,7 @@ class CrossRoomEnv(SegmentedTask):
         Segment("push_drawer", "MAN", focal=("drawer",), interaction=("cabinet",), arm="episode", budget=60),
     )
     INSTRUCTION = "go through the {door} doorway and push the {drawer} drawer in with the {arm} hand"
+    COLOR_SLOTS = {"door": "doorway_color", "drawer": "drawer_color"}
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
@@ -114,16 +114,9 @@ class CrossRoomEnv(SegmentedTask):
                          env_idx)
             self.set_var("drawer_start", torch.cat([drawer_xy, c_yaw[:, None]], -1), env_idx)
             self._reset_robot(env_idx, start)
-            door_c = self._randint(env_idx, len(COLORS))
-            drawer_c = (door_c + 1 + self._randint(env_idx, len(COLORS) - 1)) % len(COLORS)
-            for name, c in (("doorway", door_c), ("drawer", drawer_c)):
-                self.set_colors(name, room.palette_tensor([COLORS[i] for i in c.tolist()]), env_idx)
-                self.set_var(f"{name}_color", c, env_idx)
+            door_c = self.draw_colors(env_idx, "doorway_color", ("doorway",))
+            self.draw_colors(env_idx, "drawer_color", ("drawer",), avoid=door_c)
             self._begin_episode(env_idx, arm=side)
-
-    def _instruction_slots(self, i: int) -> dict:
-        return super()._instruction_slots(i) | {"door": COLORS[int(self.task_vars["doorway_color"][i])],
-                                                "drawer": COLORS[int(self.task_vars["drawer_color"][i])]}
 
     def drawer_pushed(self) -> torch.Tensor:
         """(B,) how far (m) the drawer has moved into the cabinet since the start of the episode."""

@@ -19,7 +19,6 @@ TRAY_RIM = 0.02
 STANDOFF = 0.35  # base centre to the front edge at both work places (as in TidyBlock)
 ARM_Y = 0.23  # lateral offset of each arm's rest TCP from the base centre
 COUNTER_COLOR = (0.45, 0.48, 0.55, 1.0)  # grey-blue, unlike the wooden table
-COLORS = list(room.TRAIN_PALETTE)
 
 
 @register_env("EGR-FetchDeliver-v0", max_episode_steps=500)
@@ -51,6 +50,7 @@ class FetchDeliverEnv(SegmentedTask):
         Segment("place", "MAN", focal=("cup",), interaction=("tray",), arm="episode", budget=80),
     )
     INSTRUCTION = "bring the {color} cup from the counter to the {tray} tray on the table with the {arm} hand"
+    COLOR_SLOTS = {"color": "cup_color", "tray": "tray_color"}
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
@@ -84,23 +84,15 @@ class FetchDeliverEnv(SegmentedTask):
             room.place(self.cup, torch.cat([cup_xy, torch.full((b, 1), TOP + CUP_HALF[2])], -1),
                        c_yaw + self._rand(env_idx, -0.4, 0.4))
             room.place(self.tray, torch.cat([tray_xy, torch.full((b, 1), TOP)], -1), t_yaw)
-            work = torch.tensor([[front - STANDOFF, 0.0]]).expand(b, 2)
-            self.set_var("nav_goal_0", torch.cat([room.local_to_world(c_xy, c_yaw, work), c_yaw[:, None]], -1), env_idx)
-            self.set_var("nav_goal_1", torch.cat([room.local_to_world(t_xy, t_yaw, work), t_yaw[:, None]], -1), env_idx)
+            self.set_var("nav_goal_0", room.work_place(c_xy, c_yaw, front - STANDOFF), env_idx)
+            self.set_var("nav_goal_1", room.work_place(t_xy, t_yaw, front - STANDOFF), env_idx)
             self.set_var("tray_xy", tray_xy, env_idx)
             start = torch.stack([self._rand(env_idx, -0.7, -0.2), self._rand(env_idx, -0.8, 0.8),
                                  self._rand(env_idx, -0.5, 0.5)], -1)
             self._reset_robot(env_idx, start)
-            cup_c = self._randint(env_idx, len(COLORS))
-            tray_c = (cup_c + 1 + self._randint(env_idx, len(COLORS) - 1)) % len(COLORS)
-            for name, c in (("cup", cup_c), ("tray", tray_c)):
-                self.set_colors(name, room.palette_tensor([COLORS[i] for i in c.tolist()]), env_idx)
-                self.set_var(f"{name}_color", c, env_idx)
+            cup_c = self.draw_colors(env_idx, "cup_color", ("cup",))
+            self.draw_colors(env_idx, "tray_color", ("tray",), avoid=cup_c)
             self._begin_episode(env_idx, arm=side)
-
-    def _instruction_slots(self, i: int) -> dict:
-        return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["cup_color"][i])],
-                                                "tray": COLORS[int(self.task_vars["tray_color"][i])]}
 
     def segment_success(self, k: int) -> torch.Tensor:
         z = self.cup.pose.p[:, 2]

@@ -17,7 +17,6 @@ BUTTON_Y = 0.23  # and beside the centre line, in front of its side's arm
 STANDOFF = 0.35  # base centre to the console's front edge at the work place
 RELEASE = 0.05  # how far the pressing point must leave the button
 FINGERTIP = 0.01  # the TCP sits this far behind the fingertips, along the approach axis
-COLORS = list(room.TRAIN_PALETTE)
 
 
 @register_env("EGR-PressButton-v0", max_episode_steps=300)
@@ -46,6 +45,7 @@ class PressButtonEnv(SegmentedTask):
         Segment("release", "MAN", focal=("button",), interaction=("console",), arm="episode", budget=40),
     )
     INSTRUCTION = "press the {color} button with the {arm} hand"
+    COLOR_SLOTS = {"color": "color"}
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
@@ -58,8 +58,8 @@ class PressButtonEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            c_xy = torch.stack([self._rand(env_idx, 1.0, 1.8), self._rand(env_idx, -1.0, 1.0)], -1)
-            c_yaw = self._rand(env_idx, -0.3, 0.3)
+            c = self._rand_pose(env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            c_xy, c_yaw = c[:, :2], c[:, 2]
             room.place(self.console, torch.cat([c_xy, torch.zeros(b, 1)], -1), c_yaw)
             side = self._randint(env_idx, 2)  # 0 left, 1 right
             sign = 1.0 - 2.0 * side.float()  # +y for the left arm
@@ -68,20 +68,13 @@ class PressButtonEnv(SegmentedTask):
             button_xyz = torch.cat([room.local_to_world(c_xy, c_yaw, local),
                                     torch.full((b, 1), 2 * CONSOLE_HALF[2] + BUTTON_HALF[2])], -1)
             room.place(self.button, button_xyz, c_yaw)
-            goal_xy = room.local_to_world(c_xy, c_yaw, torch.tensor([[-STANDOFF, 0.0]]).expand(b, 2))
-            self.set_var("nav_goal", torch.cat([goal_xy, c_yaw[:, None]], -1), env_idx)
+            self.set_var("nav_goal", room.work_place(c_xy, c_yaw, -STANDOFF), env_idx)
             self.set_var("button_xyz", button_xyz, env_idx)
             self.set_var("pressed", torch.zeros(b, dtype=torch.bool), env_idx)
-            start = torch.stack([self._rand(env_idx, -1.6, -0.6), self._rand(env_idx, -1.0, 1.0),
-                                 self._rand(env_idx, -0.6, 0.6)], -1)
+            start = self._rand_pose(env_idx, (-1.6, -0.6), (-1.0, 1.0), (-0.6, 0.6))
             self._reset_robot(env_idx, start)
-            color = self._randint(env_idx, len(COLORS))
-            self.set_colors("button", room.palette_tensor([COLORS[i] for i in color.tolist()]), env_idx)
-            self.set_var("color", color, env_idx)
+            self.draw_colors(env_idx, "color", ("button",))
             self._begin_episode(env_idx, arm=side)
-
-    def _instruction_slots(self, i: int) -> dict:
-        return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["color"][i])]}
 
     def _touching(self) -> torch.Tensor:
         """(B,) the active arm touches the button: the left arm with a finger, the right arm with its pad."""

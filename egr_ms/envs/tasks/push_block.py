@@ -13,7 +13,6 @@ TABLE_TOP = 0.55
 BLOCK_HALF = 0.03
 TARGET_HALF = 0.06
 STANDOFF = 0.35  # base centre to the table's front edge at the work place
-COLORS = list(room.TRAIN_PALETTE)
 
 
 @register_env("EGR-PushBlock-v0", max_episode_steps=300)
@@ -39,6 +38,7 @@ class PushBlockEnv(SegmentedTask):
         Segment("push", "MAN", focal=("block",), interaction=("target",), arm="episode", budget=120),
     )
     INSTRUCTION = "push the {color} block onto the {target} square with the {arm} hand"
+    COLOR_SLOTS = {"color": "color", "target": "target_color"}
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
@@ -51,8 +51,8 @@ class PushBlockEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            t_xy = torch.stack([self._rand(env_idx, 1.0, 1.8), self._rand(env_idx, -1.0, 1.0)], -1)
-            t_yaw = self._rand(env_idx, -0.3, 0.3)
+            t = self._rand_pose(env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            t_xy, t_yaw = t[:, :2], t[:, 2]
             room.place(self.table, torch.cat([t_xy, torch.zeros(b, 1)], -1), t_yaw)
             side = self._randint(env_idx, 2)  # 0 left, 1 right
             sign = 1.0 - 2.0 * side.float()
@@ -63,24 +63,13 @@ class PushBlockEnv(SegmentedTask):
             target_xy = room.local_to_world(t_xy, t_yaw, torch.stack([bx + self._rand(env_idx, 0.16, 0.20), by], -1))
             room.place(self.block, torch.cat([block_xy, torch.full((b, 1), TABLE_TOP + BLOCK_HALF)], -1), t_yaw)
             room.place(self.target, torch.cat([target_xy, torch.full((b, 1), TABLE_TOP)], -1), t_yaw)
-            goal_xy = room.local_to_world(t_xy, t_yaw, torch.tensor([[front - STANDOFF, 0.0]]).expand(b, 2))
-            self.set_var("nav_goal", torch.cat([goal_xy, t_yaw[:, None]], -1), env_idx)
+            self.set_var("nav_goal", room.work_place(t_xy, t_yaw, front - STANDOFF), env_idx)
             self.set_var("target_xy", target_xy, env_idx)
-            start = torch.stack([self._rand(env_idx, -1.6, -0.6), self._rand(env_idx, -1.0, 1.0),
-                                 self._rand(env_idx, -0.6, 0.6)], -1)
+            start = self._rand_pose(env_idx, (-1.6, -0.6), (-1.0, 1.0), (-0.6, 0.6))
             self._reset_robot(env_idx, start)
-            color = self._randint(env_idx, len(COLORS))
-            target = (color + 1 + self._randint(env_idx, len(COLORS) - 1)) % len(COLORS)  # never the block's
-            self.set_colors("block", room.palette_tensor([COLORS[i] for i in color.tolist()]), env_idx)
-            self.set_colors("target", room.palette_tensor([COLORS[i] for i in target.tolist()]), env_idx)
-            self.set_var("color", color, env_idx)
-            self.set_var("target_color", target, env_idx)
+            color = self.draw_colors(env_idx, "color", ("block",))
+            self.draw_colors(env_idx, "target_color", ("target",), avoid=color)
             self._begin_episode(env_idx, arm=side)
-
-    def _instruction_slots(self, i: int) -> dict:
-        v = self.task_vars
-        return super()._instruction_slots(i) | {"color": COLORS[int(v["color"][i])],
-                                                "target": COLORS[int(v["target_color"][i])]}
 
     def _block_to_target(self) -> torch.Tensor:
         return torch.linalg.norm(self.block.pose.p[:, :2] - self.task_vars["target_xy"], dim=-1)

@@ -26,7 +26,6 @@ PULL = 0.08  # how far the can must come out toward the robot
 # Arms carried with the grippers pointing forward, TCP 0.45 m ahead and 0.77 m high (the can's height): a
 # shelf cell is entered from the front, and the rest pose's downward grippers would not fit under the board.
 CARRY_ARM = dict(yaw=0.0, shoulder=-0.13, elbow=1.936, forearm_roll=0.0, wrist_pitch=-1.806, wrist_roll=0.0)
-COLORS = list(room.TRAIN_PALETTE)
 
 
 @register_env("EGR-ShelfReach-v0", max_episode_steps=400)
@@ -56,6 +55,7 @@ class ShelfReachEnv(SegmentedTask):
         Segment("retrieve", "MAN", focal=("can",), interaction=("shelf",), arm="episode", budget=60),
     )
     INSTRUCTION = "take the {color} can off the shelf with the {arm} hand"
+    COLOR_SLOTS = {"color": "color"}
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
@@ -72,8 +72,8 @@ class ShelfReachEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            s_xy = torch.stack([self._rand(env_idx, 1.2, 1.8), self._rand(env_idx, -1.0, 1.0)], -1)
-            s_yaw = self._rand(env_idx, -0.3, 0.3)
+            s = self._rand_pose(env_idx, (1.2, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            s_xy, s_yaw = s[:, :2], s[:, 2]
             room.place(self.shelf, torch.cat([s_xy, torch.zeros(b, 1)], -1), s_yaw)
             side = self._randint(env_idx, 2)  # 0 left, 1 right
             sign = 1.0 - 2.0 * side.float()  # +y for the left arm
@@ -84,20 +84,13 @@ class ShelfReachEnv(SegmentedTask):
             can_z = torch.full((b, 1), LOW_TOP + CAN_HALF[2])
             can_xyz = torch.cat([room.local_to_world(s_xy, s_yaw, can_local), can_z], -1)
             room.place(self.can, can_xyz, s_yaw + self._rand(env_idx, -0.2, 0.2))
-            goal_xy = room.local_to_world(s_xy, s_yaw, torch.tensor([[-STANDOFF, 0.0]]).expand(b, 2))
-            self.set_var("nav_goal", torch.cat([goal_xy, s_yaw[:, None]], -1), env_idx)
+            self.set_var("nav_goal", room.work_place(s_xy, s_yaw, -STANDOFF), env_idx)
             self.set_var("can_start", can_xyz, env_idx)
             self.set_var("can_depth", depth, env_idx)
-            start = torch.stack([self._rand(env_idx, -1.6, -0.6), self._rand(env_idx, -1.0, 1.0),
-                                 self._rand(env_idx, -0.6, 0.6)], -1)
+            start = self._rand_pose(env_idx, (-1.6, -0.6), (-1.0, 1.0), (-0.6, 0.6))
             self._reset_robot(env_idx, start, arm_pose=CARRY_ARM)
-            color = self._randint(env_idx, len(COLORS))
-            self.set_colors("can", room.palette_tensor([COLORS[i] for i in color.tolist()]), env_idx)
-            self.set_var("color", color, env_idx)
+            self.draw_colors(env_idx, "color", ("can",))
             self._begin_episode(env_idx, arm=side)
-
-    def _instruction_slots(self, i: int) -> dict:
-        return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["color"][i])]}
 
     def _pulled(self) -> torch.Tensor:
         """(B,) how far the can has come out of the cell toward the robot (along the shelf's -x axis)."""

@@ -13,7 +13,6 @@ TABLE_TOP = 0.55
 BLOCK_HALF = 0.025
 BIN_HALF = 0.09
 STANDOFF = 0.35  # base centre to the table's front edge at the work place
-COLORS = list(room.TRAIN_PALETTE)
 
 
 @register_env("EGR-TidyBlock-v0", max_episode_steps=400)
@@ -42,6 +41,7 @@ class TidyBlockEnv(SegmentedTask):
         Segment("place", "MAN", focal=("block",), interaction=("bin",), arm="episode", budget=100),
     )
     INSTRUCTION = "put the {color} block in the bin with the {arm} hand"
+    COLOR_SLOTS = {"color": "color"}
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
@@ -52,8 +52,8 @@ class TidyBlockEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            t_xy = torch.stack([self._rand(env_idx, 1.0, 1.8), self._rand(env_idx, -1.0, 1.0)], -1)
-            t_yaw = self._rand(env_idx, -0.3, 0.3)
+            t = self._rand_pose(env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            t_xy, t_yaw = t[:, :2], t[:, 2]
             room.place(self.table, torch.cat([t_xy, torch.zeros(b, 1)], -1), t_yaw)
             side = self._randint(env_idx, 2)  # 0 left, 1 right
             sign = 1.0 - 2.0 * side.float()  # +y for the left arm
@@ -67,19 +67,12 @@ class TidyBlockEnv(SegmentedTask):
             room.place(self.block, torch.cat([block_xy, torch.full((b, 1), TABLE_TOP + BLOCK_HALF)], -1),
                        t_yaw + self._rand(env_idx, -0.4, 0.4))
             room.place(self.bin, torch.cat([bin_xy, torch.full((b, 1), TABLE_TOP)], -1), t_yaw)
-            goal_xy = room.local_to_world(t_xy, t_yaw, torch.tensor([[front - STANDOFF, 0.0]]).expand(b, 2))
-            self.set_var("nav_goal", torch.cat([goal_xy, t_yaw[:, None]], -1), env_idx)
+            self.set_var("nav_goal", room.work_place(t_xy, t_yaw, front - STANDOFF), env_idx)
             self.set_var("bin_xy", bin_xy, env_idx)
-            start = torch.stack([self._rand(env_idx, -1.6, -0.6), self._rand(env_idx, -1.0, 1.0),
-                                 self._rand(env_idx, -0.6, 0.6)], -1)
+            start = self._rand_pose(env_idx, (-1.6, -0.6), (-1.0, 1.0), (-0.6, 0.6))
             self._reset_robot(env_idx, start)
-            color = self._randint(env_idx, len(COLORS))
-            self.set_colors("block", room.palette_tensor([COLORS[i] for i in color.tolist()]), env_idx)
-            self.set_var("color", color, env_idx)
+            self.draw_colors(env_idx, "color", ("block",))
             self._begin_episode(env_idx, arm=side)
-
-    def _instruction_slots(self, i: int) -> dict:
-        return super()._instruction_slots(i) | {"color": COLORS[int(self.task_vars["color"][i])]}
 
     def segment_success(self, k: int) -> torch.Tensor:
         z = self.block.pose.p[:, 2]
