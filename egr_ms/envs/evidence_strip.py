@@ -3,9 +3,10 @@
 Usage:
     python -m egr_ms.envs.evidence_strip [--task ID|all] [--seed 0] [--out results/evidence]
 
-Frames: the reset, then the start of every later segment, reached with privileged moves (the base is put at
-each NAV work place, the active arm's tool centre is servoed to 6 cm above the focal object), so a person
-can check that evidence follows what the cameras see. Scripted experts (the demonstrations) replace these
+Frames: the reset, then the state after a privileged move for every segment (the base is put at each NAV
+work place; the active arm's tool centre is servoed to 6 cm above the focal or interaction object; in the
+touch tasks the pad is pressed onto the surface 4 cm before the feature, then onto the feature), so a person
+can check that evidence follows what the sensors sense. Scripted experts (the demonstrations) replace these
 moves in the collection stage.
 """
 
@@ -21,8 +22,9 @@ import torch
 
 import egr_ms.envs
 from egr_ms import layout, viz
-from egr_ms.envs.scripted import servo_tcp
+from egr_ms.envs.scripted import servo_pad, servo_tcp
 from egr_ms.envs.task_base import ARMS, SegmentedTask
+from egr_ms.envs.touch_task import PRESS, SlideToFeatureTask
 
 
 def _annotate(img: np.ndarray, lines: list[str]) -> np.ndarray:
@@ -59,11 +61,16 @@ def task_strip(task_id: str, seed: int = 0, size: int = 160) -> np.ndarray:
             if seg.skill == "NAV":
                 u.agent.set_base_pose(u.nav_goal(k))
                 obs, _, _, _, info = env.step(np.zeros(layout.ACTION_DIM, np.float32))
+            elif isinstance(u, SlideToFeatureTask):
+                press = u.feature_xyz() - torch.tensor([0.0, 0.04 if k == 0 else 0.0, PRESS])
+                servo_pad(u, press + torch.tensor([0.0, 0.0, 0.01]), 10)
+                obs, info = servo_pad(u, press, 12)
             else:
                 side = ARMS[int(u.segment_arm(k)[0])]
                 goal = getattr(u, (seg.interaction or seg.focal)[0]).pose.p[0]
                 obs, info = servo_tcp(u, side, goal + torch.tensor([0.0, 0.0, 0.06]), 25)
-            verb = "at work place" if seg.skill == "NAV" else "reaching"
+            touch = isinstance(u, SlideToFeatureTask)
+            verb = "at work place" if seg.skill == "NAV" else "touching" if touch else "reaching"
             rows.append(frame_row(obs, info, f"{k}:{seg.name} {verb}", size))
         instruction = u.instructions[0]
     finally:

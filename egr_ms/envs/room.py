@@ -37,6 +37,12 @@ FLOOR_TONES = ((0.60, 0.55, 0.48, 1.0), (0.42, 0.38, 0.33, 1.0))
 
 COLOR_NAMES = tuple(TRAIN_PALETTE)
 ROOM_HALF = 3.0  # the room spans [-3, 3] m in x and y
+# The household table most tasks use: its top 11 cm under the grippers at rest, so a block on it is a
+# 9 cm reach down; the robot's work place has the base centre STANDOFF behind the table's front edge, where
+# the tool centres at rest are 17 cm over the table.
+TABLE_HALF = (0.30, 0.60)
+TABLE_TOP = 0.55
+STANDOFF = 0.35
 
 
 def build_room(scene, stripe: float = 0.5) -> list[Actor]:

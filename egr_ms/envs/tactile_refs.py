@@ -32,13 +32,9 @@ import torch
 from egr_ms import evidence as ev
 from egr_ms import layout
 from egr_ms.envs.scripted import servo_pad
-from egr_ms.envs.touch_task import ASSETS, load, signatures  # noqa: F401  (load: part of this module's API)
+from egr_ms.envs.touch_task import ASSETS, PRESS, load, signatures  # noqa: F401  (load, PRESS: this API too)
 
 TASK_IDS = {"board_crack": "EGR-BoardCrack-v0", "rod_code": "EGR-RodCode-v0"}
-# The scripted presses hold the gel this far into the surface: past the contact threshold (0.6 mm) and short
-# of the rigid backing (2 mm), so the pad slides without friction (pressed on its backing, the friction of the
-# gripper material twists the wrist).
-PRESS = 0.0012
 # Reference press offsets, pad centre minus feature centre (m): along the slide axis y, within which a
 # demonstration stops on the feature, and across it (x) where the feature is short across (the code's bumps
 # move off their reference pixels with 2 mm of offset; the crack runs across the whole pad).

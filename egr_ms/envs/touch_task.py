@@ -22,6 +22,10 @@ from egr_ms.envs.task_base import SegmentedTask
 ASSETS = Path(__file__).parent / "assets"  # shipped reference signatures, one .npz per task
 PAD_REST_Y = -(U.SHOULDER_Y - U.FINGER_RANGE[1]) + U.PAD_Y  # the right pad's y at rest, robot at the origin
 CONTACT_INDENT = tactile.DEFAULT.contact_fraction * tactile.DEFAULT.max_indent  # the sensor's contact threshold
+# The scripted presses hold the gel this far into the surface: past the contact threshold (0.6 mm) and short
+# of the rigid backing (2 mm), so the pad slides without friction (pressed on its backing, the friction of the
+# gripper material twists the wrist).
+PRESS = 0.0012
 
 
 def signatures(data: dict[str, np.ndarray], background: str = "background") -> tuple[torch.Tensor, torch.Tensor]:

@@ -8,15 +8,13 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
 
 from egr_ms.envs import room
+from egr_ms.envs.room import STANDOFF, TABLE_HALF, TABLE_TOP
 from egr_ms.envs.task_base import Segment, SegmentedTask
 
 COUNTER_HALF = (0.30, 0.60)
-TABLE_HALF = (0.30, 0.60)
-TOP = 0.55  # counter and table tops: the rest TCP is 12 cm above them
 CUP_HALF = (0.025, 0.025, 0.045)  # a box 'cup', 5 cm wide so the open gripper (8 cm) closes on it
 TRAY_HALF = 0.10
 TRAY_RIM = 0.02
-STANDOFF = 0.35  # base centre to the front edge at both work places (as in TidyBlock)
 ARM_Y = 0.23  # lateral offset of each arm's rest TCP from the base centre
 COUNTER_COLOR = (0.45, 0.48, 0.55, 1.0)  # grey-blue, unlike the wooden table
 
@@ -55,9 +53,9 @@ class FetchDeliverEnv(SegmentedTask):
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
         hx, hy = COUNTER_HALF
-        self.counter = room.build_compound(self.scene, "counter", [([hx, hy, TOP / 2], [0, 0, TOP / 2])],
+        self.counter = room.build_compound(self.scene, "counter", [([hx, hy, TABLE_TOP / 2], [0, 0, TABLE_TOP / 2])],
                                            COUNTER_COLOR)
-        self.table = room.build_table(self.scene, "table", TABLE_HALF, TOP)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
         self.tray = room.build_bin(self.scene, "tray", TRAY_HALF, TRAY_RIM)
         self.cup = actors.build_box(self.scene, list(CUP_HALF), room.TRAIN_PALETTE["red"], "cup",
                                     initial_pose=sapien.Pose([0, 0, -4]))
@@ -81,9 +79,9 @@ class FetchDeliverEnv(SegmentedTask):
                                       sign * ARM_Y + self._rand(env_idx, -0.02, 0.02)], -1)
             cup_xy = room.local_to_world(c_xy, c_yaw, cup_local)
             tray_xy = room.local_to_world(t_xy, t_yaw, tray_local)
-            room.place(self.cup, torch.cat([cup_xy, torch.full((b, 1), TOP + CUP_HALF[2])], -1),
+            room.place(self.cup, torch.cat([cup_xy, torch.full((b, 1), TABLE_TOP + CUP_HALF[2])], -1),
                        c_yaw + self._rand(env_idx, -0.4, 0.4))
-            room.place(self.tray, torch.cat([tray_xy, torch.full((b, 1), TOP)], -1), t_yaw)
+            room.place(self.tray, torch.cat([tray_xy, torch.full((b, 1), TABLE_TOP)], -1), t_yaw)
             self.set_var("nav_goal_0", room.work_place(c_xy, c_yaw, front - STANDOFF), env_idx)
             self.set_var("nav_goal_1", room.work_place(t_xy, t_yaw, front - STANDOFF), env_idx)
             self.set_var("tray_xy", tray_xy, env_idx)
@@ -99,11 +97,11 @@ class FetchDeliverEnv(SegmentedTask):
         if k == 0:
             return self.base_near(self.nav_goal(0))
         if k == 1:
-            return self.grasped_by_active_arm(self.cup) & (z > TOP + CUP_HALF[2] + 0.04)
+            return self.grasped_by_active_arm(self.cup) & (z > TABLE_TOP + CUP_HALF[2] + 0.04)
         if k == 2:
             return self.base_near(self.nav_goal(2)) & self.grasped_by_active_arm(self.cup)
         on_tray = torch.linalg.norm(self.cup.pose.p[:, :2] - self.task_vars["tray_xy"], dim=-1) < TRAY_HALF - 0.03
-        return on_tray & (z < TOP + CUP_HALF[2] + 0.04) & ~self.held_by_any_arm(self.cup)
+        return on_tray & (z < TABLE_TOP + CUP_HALF[2] + 0.04) & ~self.held_by_any_arm(self.cup)
 
     def _task_metrics(self) -> dict:
         return dict(cup_grasped=self.grasped_by_active_arm(self.cup),

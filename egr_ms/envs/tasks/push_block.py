@@ -6,13 +6,11 @@ import torch
 from mani_skill.utils.registration import register_env
 
 from egr_ms.envs import room
+from egr_ms.envs.room import STANDOFF, TABLE_HALF, TABLE_TOP
 from egr_ms.envs.task_base import Segment, SegmentedTask
 
-TABLE_HALF = (0.30, 0.60)
-TABLE_TOP = 0.55
 BLOCK_HALF = 0.03
 TARGET_HALF = 0.06
-STANDOFF = 0.35  # base centre to the table's front edge at the work place
 
 
 @register_env("EGR-PushBlock-v0", max_episode_steps=300)

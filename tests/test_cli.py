@@ -1,0 +1,42 @@
+"""The commands' main() functions on tiny inputs."""
+
+import json
+
+import cv2
+import pytest
+
+from egr_ms import pipeline
+from egr_ms.envs import contact_sheet, evidence_strip
+
+
+def test_contact_sheet_writes_a_picture_of_every_sensor(tmp_path):
+    out = tmp_path / "sheet.png"
+    contact_sheet.main(["--out", str(out), "--size", "48"])
+    img = cv2.imread(str(out))
+    # 4 rows (rest, flat, edge, bump) of 8 tiles (rgb + segmentation of 4 sensors), 16 px caption bars
+    assert img.shape[0] == 4 * (48 + 16 + 2) + 2 and img.shape[1] == 8 * (48 + 2) + 2
+
+
+def test_evidence_strip_for_one_task(tmp_path):
+    paths = evidence_strip.main(["--task", "EGR-PushBlock-v0", "--out", str(tmp_path), "--size", "48"])
+    assert [p.name for p in paths] == ["EGR-PushBlock-v0.png"]
+    img = cv2.imread(str(paths[0]))
+    assert img.shape[1] == 4 * (48 + 2) + 2  # one tile per sensor
+    assert img.shape[0] > 3 * 48  # reset + one row per segment
+
+
+def test_evidence_strip_rejects_unknown_tasks(capsys):
+    with pytest.raises(SystemExit):
+        evidence_strip.main(["--task", "EGR-PushBlok-v0"])
+    assert "unknown task 'EGR-PushBlok-v0' (did you mean 'EGR-PushBlock-v0'?)" in capsys.readouterr().err
+
+
+def test_pipeline_skips_stages_whose_outputs_exist(tmp_path, capsys):
+    for outputs, _ in pipeline.STAGES.values():
+        for rel in outputs():
+            path = tmp_path / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(json.dumps({"ours_steps_per_s": 1.0, "stock_steps_per_s": 1.0, "ratio": 1.0})
+                            if rel == "bench_env.json" else "{}")
+    summary = pipeline.main(["--out", str(tmp_path)])
+    assert {status for status, _, _ in summary.values()} == {"skipped (done)"}
