@@ -1,7 +1,7 @@
 """The main job: run the pipeline's stages in order, resumably, and summarise them.
 
 Usage:
-    python -m egr_ms.pipeline [--out results] [--force]
+    python -m egr_ms.pipeline [--out runs/quick] [--force]
 
 Stages that exist so far (later issues add collect, curate, train, eval and report):
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
@@ -73,7 +73,7 @@ STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path], Path]]] = {
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="results", help="folder for the stage outputs")
+    parser.add_argument("--out", default="runs/quick", help="folder for the stage outputs")
     parser.add_argument("--force", action="store_true", help="re-run stages whose output exists")
     args = parser.parse_args(argv)
     out = Path(args.out)

@@ -1,7 +1,7 @@
 """Contact sheet of every sensor: RGB and segmentation of the three cameras and the tactile pad.
 
 Usage:
-    python -m egr_ms.envs.contact_sheet --out results/sensors.png [--size 160]
+    python -m egr_ms.envs.contact_sheet [--out runs/sensors.png] [--size 160]
 
 Rows: the robot at rest, then the right gripper's pad pressed on the flat, edge and bump probes of
 ``EGR-SensorCheck-v0``. Columns: each sensor's RGB picture and its segmentation (ids coloured by a fixed hash).
@@ -54,7 +54,7 @@ def make_contact_sheet(out: str, size: int = 160, seed: int = 0) -> str:
 
 def main(argv: list[str] | None = None) -> str:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="results/sensors.png")
+    parser.add_argument("--out", default="runs/sensors.png")
     parser.add_argument("--size", type=int, default=160, help="pixels per tile")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)

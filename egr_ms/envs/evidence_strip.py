@@ -1,7 +1,7 @@
 """Evidence strips: per task, the sensors at key frames of one seeded episode with E printed on each view.
 
 Usage:
-    python -m egr_ms.envs.evidence_strip [--task ID|all] [--seed 0] [--out results/evidence]
+    python -m egr_ms.envs.evidence_strip [--task ID|all] [--seed 0] [--out runs/evidence]
 
 Frames: the reset, then the state after a privileged move for every segment (the base is put at each NAV
 work place; the active arm's tool centre is servoed to 6 cm above the focal or interaction object; in the
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> list[Path]:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--task", default="all", help="a task id or 'all'")
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--out", default="results/evidence")
+    parser.add_argument("--out", default="runs/evidence")
     parser.add_argument("--size", type=int, default=160)
     args = parser.parse_args(argv)
     try:
