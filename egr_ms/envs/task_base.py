@@ -11,8 +11,8 @@ Every step's ``info`` carries, batched: ``success``, ``segment`` (index of the c
 ``layout.SENSORS``, ``gate`` (B,), ``focal_area`` / ``inter_area`` (B, 3) raw camera areas,
 ``tactile_contact``. ``instructions`` holds one language instruction per env.
 
-Snapshots: ``get_state_dict`` adds the task's bookkeeping under ``"task"`` (segment, active arm, colours,
-work places, instruction index ...), so ``set_state_dict`` restores a frame exactly.
+Snapshots: ``get_state_dict`` adds the task's bookkeeping under ``"task"`` (segment, active arm, colours and
+colour indices, work places ...), so ``set_state_dict`` restores a frame exactly.
 """
 
 from __future__ import annotations
@@ -64,8 +64,8 @@ class SegmentedTask(BimanualEnv):
     INSTRUCTION: str = ""  # format string over the episode's ``instruction_slots``
     COLOR_SLOTS: dict[str, str] = {}  # instruction field -> task variable with a palette index (``draw_colors``)
     evidence_config = ev.DEFAULT
-    # tactile references for rich-contact segments: (R, D) unit signatures and the unpressed image
-    tactile_references: torch.Tensor | None = None
+    # rich-contact segments' phi_task references: ((R, D) unit signatures, (H, W, 3) background image)
+    tactile_references: tuple[torch.Tensor, torch.Tensor] | None = None
 
     @property
     def _default_human_render_camera_configs(self):
