@@ -9,6 +9,7 @@ import egr_ms.envs  # noqa: F401
 from egr_ms import layout
 from egr_ms.envs.robot_urdf import TORSO_JOINT, arm_joint_names
 from egr_ms.envs.scripted import servo_pad
+from egr_ms.envs.touch_task import PRESS
 
 
 @pytest.fixture(scope="module")
@@ -134,6 +135,11 @@ def test_joint_control_mode_moves_the_commanded_joint():
         e.close()
 
 
+def _changed(a: torch.Tensor, b: torch.Tensor, levels: float = 20.0) -> float:
+    """Fraction of pixels whose colour differs by more than ``levels`` grey levels in some channel."""
+    return float(((a - b).abs().amax(-1) > levels).float().mean())
+
+
 def test_tactile_image_and_contact_respond_to_pressing(env):
     u = env.unwrapped
     rest, _ = env.reset(seed=0)
@@ -144,15 +150,15 @@ def test_tactile_image_and_contact_respond_to_pressing(env):
         p = torch.tensor(u.probe_pose(name).p, dtype=torch.float32)
         obs, _ = servo_pad(u, p + torch.tensor([0, 0, 0.03]), steps=25)
         assert not bool(obs["extra"]["tactile_contact"][0]), f"contact above the {name} probe"
-        obs, _ = servo_pad(u, p - torch.tensor([0, 0, 0.004]), steps=25)
+        obs, _ = servo_pad(u, p - torch.tensor([0, 0, PRESS]), steps=25)
         assert bool(obs["extra"]["tactile_contact"][0]), f"no contact on the {name} probe"
         assert int(obs["extra"]["tactile_contact_id"][0]) == int(probe.per_scene_id[0])
         images[name] = obs["sensor_data"][layout.TACTILE]["rgb"][0].float()
-        assert (images[name] - background).abs().mean() > 3, name
+        assert _changed(images[name], background) > 0.02, name
     names = list(images)
     for i, a in enumerate(names):
         for b in names[i + 1 :]:
-            assert (images[a] - images[b]).abs().mean() > 3, (a, b)
+            assert _changed(images[a], images[b]) > 0.02, (a, b)
 
 
 def test_reset_is_deterministic_given_a_seed(env):

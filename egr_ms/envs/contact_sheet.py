@@ -18,6 +18,7 @@ import torch
 
 from egr_ms import layout, viz
 from egr_ms.envs.scripted import servo_pad
+from egr_ms.envs.touch_task import PRESS
 
 log = logging.getLogger(__name__)
 
@@ -43,7 +44,7 @@ def make_contact_sheet(out: str, size: int = 160, seed: int = 0) -> str:
             obs, _ = env.reset(seed=seed)
             p = torch.tensor(u.probe_pose(probe).p, dtype=torch.float32)
             servo_pad(u, p + torch.tensor([0, 0, 0.03]), steps=25)
-            obs, _ = servo_pad(u, p - torch.tensor([0, 0, 0.004]), steps=25)
+            obs, _ = servo_pad(u, p - torch.tensor([0, 0, PRESS]), steps=25)
             contact = bool(obs["extra"]["tactile_contact"][0])
             rows.append(sensor_row(obs, f"{probe} {'contact' if contact else 'no contact'}", size))
     finally:
