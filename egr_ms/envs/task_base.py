@@ -187,7 +187,7 @@ class SegmentedTask(BimanualEnv):
         goal = torch.stack(goals)[k, torch.arange(self.num_envs, device=self.device)]
         return torch.linalg.norm(self.agent.base_pose[:, :2] - goal[:, :2], dim=-1)
 
-    def base_near(self, goal: torch.Tensor, pos_tol: float = 0.08, yaw_tol: float = 0.15) -> torch.Tensor:
+    def base_near(self, goal: torch.Tensor, pos_tol: float = 0.04, yaw_tol: float = 0.1) -> torch.Tensor:
         """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw)."""
         base = self.agent.base_pose
         dyaw = torch.remainder(base[:, 2] - goal[:, 2] + torch.pi, 2 * torch.pi) - torch.pi

@@ -23,8 +23,6 @@ SLOT_GAP = 0.004  # side clearance of the drawer in its channel
 PUSH = 0.03  # success: the drawer pushed in by at least this much
 REACH = 0.565  # base centre to the drawer front at the work place: the hand front is ~2 cm from it
 # The arm reaches only ~11 cm forward of its rest TCP at drawer height, so the cabinet work place is
-# tighter than the default 8 cm: 5 cm short still leaves room to push the drawer in 3 cm.
-CAB_POS_TOL = 0.05
 ARM_Y = 0.23  # lateral offset of each arm's rest TCP from the base centre
 
 
@@ -66,9 +64,9 @@ class CrossRoomEnv(SegmentedTask):
     - side (left / right arm) uniform; door and drawer colours: two different ones of the training palette
 
     **Success Conditions:**
-    - drive_to_doorway: base within 8 cm and 0.15 rad of the point 1.2 m before the door frame's centre,
+    - drive_to_doorway: base within 4 cm and 0.1 rad of the point 1.2 m before the door frame's centre,
       facing through it
-    - drive_to_cabinet: base within 5 cm and 0.15 rad of the work place, the active arm in front of the drawer
+    - drive_to_cabinet: base within 4 cm and 0.1 rad of the work place, the active arm in front of the drawer
     - push_drawer: the drawer is 3 cm or more further into the cabinet than at the start
     """
 
@@ -128,7 +126,7 @@ class CrossRoomEnv(SegmentedTask):
         if k == 0:
             return self.base_near(self.nav_goal(0))
         if k == 1:
-            return self.base_near(self.nav_goal(1), pos_tol=CAB_POS_TOL)
+            return self.base_near(self.nav_goal(1))
         return self.drawer_pushed() >= PUSH
 
     def _task_metrics(self) -> dict:

@@ -35,9 +35,9 @@ class FetchDeliverEnv(SegmentedTask):
       tray offset +-2 cm; cup and tray colours: two different ones of the training palette
 
     **Success Conditions:**
-    - drive_to_counter: base within 8 cm and 0.15 rad of the work place in front of the counter
+    - drive_to_counter: base within 4 cm and 0.1 rad of the work place in front of the counter
     - pick: the active arm grasps the cup and it is 4 cm above the counter
-    - carry_to_table: base within 8 cm and 0.15 rad of the work place in front of the table, cup still grasped
+    - carry_to_table: base within 4 cm and 0.1 rad of the work place in front of the table, cup still grasped
     - place: the cup stands on the tray and neither gripper holds it
     """
 

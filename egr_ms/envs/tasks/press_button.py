@@ -34,7 +34,7 @@ class PressButtonEnv(SegmentedTask):
       training palette
 
     **Success Conditions:**
-    - drive_to_console: base within 8 cm and 0.15 rad of the work place in front of the console
+    - drive_to_console: base within 4 cm and 0.1 rad of the work place in front of the console
     - press: the active arm touches the button (the right arm with its pad); ``pressed`` latches
     - release: the button was pressed and the active arm's pressing point is 5 cm or more from it
     """

@@ -44,7 +44,7 @@ class ShelfReachEnv(SegmentedTask):
       ``can_depth`` fixes it), lateral offset +-2 cm, yaw +-0.2 rad; can colour from the training palette
 
     **Success Conditions:**
-    - drive_to_shelf: base within 8 cm and 0.15 rad of the work place in front of the shelf
+    - drive_to_shelf: base within 4 cm and 0.1 rad of the work place in front of the shelf
     - grasp: the active arm grasps the can
     - retrieve: the can, still grasped, has come 8 cm out of the cell toward the robot
     """

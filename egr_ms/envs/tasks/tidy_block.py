@@ -28,7 +28,7 @@ class TidyBlockEnv(SegmentedTask):
       bin offset +-2 cm; block colour from the training palette
 
     **Success Conditions:**
-    - drive_to_table: base within 8 cm and 0.15 rad of the work place in front of the table
+    - drive_to_table: base within 4 cm and 0.1 rad of the work place in front of the table
     - pick: the active arm grasps the block and it is 4 cm above the table
     - place: the block rests inside the bin and neither gripper holds it
     """

@@ -1,0 +1,3 @@
+from egr_ms.demos.experts import main
+
+main()
