@@ -51,7 +51,7 @@ class SlideToFeatureTask(SegmentedTask):
     FEATURE_VAR = "feature_y"
     ACROSS_VAR = "surface_x"
     SUCCESS_TOL = 0.006  # pad centre to the feature along the slide axis (m)
-    STILL_SPEED = 0.01  # TCP speed (m/s) below which the pad counts as stopped
+    STILL_SPEED = 0.01  # gel speed (m/s) below which the pad counts as stopped
 
     def __init__(self, *args, **kwargs):
         self.tactile_references = load(self.TACTILE_TASK)
@@ -73,11 +73,24 @@ class SlideToFeatureTask(SegmentedTask):
         """(B,) signed distance along the slide axis from the feature to the pad centre (m)."""
         return self.agent.gel_centre()[:, 1] - self.task_vars[self.FEATURE_VAR]
 
+    def _before_control_step(self):
+        super()._before_control_step()
+        self._gel_before = self.agent.gel_centre().clone()
+
+    def pad_speed(self) -> torch.Tensor:
+        """(B,) speed of the gel centre over the last control step (m/s). The links' own velocity is read
+        after the arm controller has settled within the step and shows about a quarter of a slide's speed."""
+        before = getattr(self, "_gel_before", None)
+        if before is None:  # no step since the reset
+            return torch.zeros(self.num_envs, device=self.device)
+        return torch.linalg.norm(self.agent.gel_centre() - before, dim=-1) / self.control_timestep
+
     def segment_success(self, k: int) -> torch.Tensor:
         if k == 0:
             return self.pad_on_surface()
-        still = torch.linalg.norm(self.agent.tcp["right"].linear_velocity, dim=-1) < self.STILL_SPEED
+        still = self.pad_speed() < self.STILL_SPEED
         return self.pad_on_surface() & (self.pad_to_feature().abs() < self.SUCCESS_TOL) & still
 
     def _task_metrics(self) -> dict:
-        return dict(pad_on_surface=self.pad_on_surface(), pad_to_feature=self.pad_to_feature())
+        return dict(pad_on_surface=self.pad_on_surface(), pad_to_feature=self.pad_to_feature(),
+                    pad_speed=self.pad_speed())
