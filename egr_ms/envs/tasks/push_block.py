@@ -24,7 +24,8 @@ class PushBlockEnv(SegmentedTask):
     - table centre x in [1.0, 1.8] m, y in [-1.0, 1.0] m, yaw in [-0.3, 0.3] rad
     - robot start x in [-1.6, -0.6] m, y in [-1.0, 1.0] m, yaw in [-0.6, 0.6] rad
     - side (left / right arm) uniform; block 18 cm from the table edge +-2 cm, lateral +-2 cm; target
-      16-20 cm beyond the block; block and target colours: two different training palette colours
+      10-13 cm beyond the block (the arms reach about 0.64 m ahead of the base at table height); block
+      and target colours: two different training palette colours
 
     **Success Conditions:**
     - drive_to_table: base within 4 cm and 0.1 rad of the work place in front of the table
@@ -58,7 +59,7 @@ class PushBlockEnv(SegmentedTask):
             bx = front + 0.18 + self._rand(env_idx, -0.02, 0.02)
             by = sign * 0.23 + self._rand(env_idx, -0.02, 0.02)
             block_xy = room.local_to_world(t_xy, t_yaw, torch.stack([bx, by], -1))
-            target_xy = room.local_to_world(t_xy, t_yaw, torch.stack([bx + self._rand(env_idx, 0.16, 0.20), by], -1))
+            target_xy = room.local_to_world(t_xy, t_yaw, torch.stack([bx + self._rand(env_idx, 0.10, 0.13), by], -1))
             room.place(self.block, torch.cat([block_xy, torch.full((b, 1), TABLE_TOP + BLOCK_HALF)], -1), t_yaw)
             room.place(self.target, torch.cat([target_xy, torch.full((b, 1), TABLE_TOP)], -1), t_yaw)
             self.set_var("nav_goal", room.work_place(t_xy, t_yaw, front - STANDOFF), env_idx)
