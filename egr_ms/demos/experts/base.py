@@ -7,8 +7,8 @@ commands. All experts share these primitives, gains and speeds, so demonstration
 (homogeneous, like real teleoperated data).
 
 >>> import torch
->>> wrap_angle(torch.tensor([3.5 * torch.pi])).item() == torch.tensor(-0.5 * torch.pi).item()
-True
+>>> round(wrap_angle(torch.tensor([3.5 * torch.pi])).item(), 4)  # 3.5 pi is -0.5 pi
+-1.5708
 """
 
 from __future__ import annotations
