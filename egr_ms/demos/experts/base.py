@@ -23,6 +23,9 @@ DRIVE_GAIN = 1.5  # 1/s: base speed per metre of remaining distance (slows down 
 TURN_GAIN = 2.0  # 1/s: yaw rate per radian of heading error
 FACE_GOAL_FROM = 0.5  # m: farther than this the base drives facing its goal, nearer it turns to the goal yaw
 ARM_GAIN = 0.8  # fraction of the remaining EE error commanded per step (capped at EE_STEP)
+REACHED = 0.012  # m: a waypoint counts as reached
+CLOSE_STEPS = 8  # control steps a gripper gets to close before the arm moves on
+RELEASE_STEPS = 10  # control steps a gripper gets to open before the arm moves on
 
 
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:

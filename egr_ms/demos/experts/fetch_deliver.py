@@ -5,16 +5,13 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import Expert, arm_action, drive_action, tcp_of
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, RELEASE_STEPS, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.room import TABLE_TOP
 from egr_ms.envs.tasks.fetch_deliver import CUP_HALF
 
 ABOVE = 0.08  # approach height of the tool centre over the cup (and of the cup over its place on the tray)
 LIFT = 0.08  # m the cup is lifted over the counter: the pick segment needs 4 cm
 PLACE_Z = TABLE_TOP + 0.012 + CUP_HALF[2] + 0.008  # cup centre just above the tray floor (6 mm plate) at release
-CLOSE_STEPS = 8
-RELEASE_STEPS = 10
-REACHED = 0.012  # m: a waypoint counts as reached
 
 
 class FetchDeliverExpert(Expert):

@@ -5,15 +5,13 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import Expert, arm_action, drive_action, tcp_of
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.task_base import ARMS
 from egr_ms.envs.tasks.press_button import BUTTON_HALF, FINGERTIP
 
 ABOVE = 0.04  # approach height of the pressing point over the button's top
 SINK = 0.006  # aim the pressing point this far into the button: the kinematic button stops it, the contact holds
 LIFT = 0.09  # retreat height of the pressing point over the button's top (the release needs 5 cm)
-CLOSE_STEPS = 8
-REACHED = 0.012  # m: a waypoint counts as reached
 
 
 class PressButtonExpert(Expert):

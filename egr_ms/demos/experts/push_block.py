@@ -5,17 +5,15 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import Expert, arm_action, drive_action, tcp_of
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.tasks.push_block import BLOCK_HALF
 
 ABOVE = 0.08  # approach height over the push start, so the hand comes down behind the block, not onto it
 BEHIND = BLOCK_HALF + 0.025  # TCP this far behind the block's centre: the fingers clear the block going down
 CONTACT = BLOCK_HALF + 0.012  # TCP behind the block's centre while pushing (the closed fingers' half thickness)
 PUSH_Z = 0.0  # TCP height over the block's centre while pushing: the fingertips stay 1 cm over the table
-CLOSE_STEPS = 8
 TORSO_DOWN = -1.0  # torso lift command while manipulating: a lower shoulder reaches farther at table height
 TORSO_EXTRA = 6  # extra steps over the push start, so the torso is down (-0.25 m, its limit) before the push
-REACHED = 0.012  # m: a waypoint counts as reached
 
 
 class PushBlockExpert(Expert):

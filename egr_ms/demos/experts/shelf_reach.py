@@ -5,14 +5,13 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import Expert, arm_action, drive_action, tcp_of
+from egr_ms.demos.experts.base import REACHED, Expert, arm_action, drive_action, tcp_of
 
 FRONT = 0.10  # pre-grasp: TCP this far in front of the can's centre, open fingers clear of the can
 PAST = 0.015  # grasp with the TCP this far past the can's centre, so the can sits on the fingers (task comment)
 PULL_BACK = 0.12  # pull the TCP this far back toward the robot (the task needs the can 8 cm out)
 TORSO_STEPS = 5  # steps of full torso-down command (-0.1 m): the shoulder nearer the can's height reaches deep cans
 CLOSE_STEPS = 10
-REACHED = 0.012  # m: a waypoint counts as reached
 
 
 class ShelfReachExpert(Expert):

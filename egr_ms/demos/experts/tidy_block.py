@@ -5,14 +5,11 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import Expert, arm_action, drive_action, tcp_of
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, RELEASE_STEPS, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.tasks.tidy_block import TABLE_TOP
 
 ABOVE = 0.08  # approach height over the block (m)
 LIFT = 0.12  # carry height of the tool centre over the table
-CLOSE_STEPS = 8
-RELEASE_STEPS = 10
-REACHED = 0.012  # m: a waypoint counts as reached
 
 
 class TidyBlockExpert(Expert):
