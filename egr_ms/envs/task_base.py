@@ -140,6 +140,18 @@ class SegmentedTask(BimanualEnv):
         """(b, 3) planar poses (x, y, yaw) drawn uniformly from the given ranges."""
         return torch.stack([self._rand(env_idx, *x), self._rand(env_idx, *y), self._rand(env_idx, *yaw)], -1)
 
+    def _place_on_floor(self, name: str, env_idx: torch.Tensor, x: tuple, y: tuple, yaw: tuple):
+        """Put furniture actor ``name`` at a random floor pose; returns its (b, 2) xy and (b,) yaw."""
+        pose = self._rand_pose(env_idx, x, y, yaw)
+        xy, turn = pose[:, :2], pose[:, 2]
+        room.place(getattr(self, name), torch.cat([xy, torch.zeros_like(xy[:, :1])], -1), turn)
+        return xy, turn
+
+    def _draw_side(self, env_idx: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(b,) active arm index (0 left, 1 right) and (b,) its side's sign along y (+1: the left arm)."""
+        side = self._randint(env_idx, 2)
+        return side, 1.0 - 2.0 * side.float()
+
     def draw_colors(self, env_idx: torch.Tensor, var: str, actors: tuple[str, ...],
                     avoid: torch.Tensor | None = None) -> torch.Tensor:
         """Draw a training-palette colour per env (never ``avoid``'s), paint ``actors`` with it and keep its

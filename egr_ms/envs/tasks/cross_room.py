@@ -103,8 +103,7 @@ class CrossRoomEnv(SegmentedTask):
             drawer_local = torch.tensor([[-CAB_HALF[0] - DRAWER_OUT + DRAWER_HALF[0], 0.0]]).expand(b, 2)
             drawer_xy = room.local_to_world(c_xy, c_yaw, drawer_local)
             room.place(self.drawer, torch.cat([drawer_xy, torch.full((b, 1), CAB_TOP - DRAWER_HALF[2])], -1), c_yaw)
-            side = self._randint(env_idx, 2)  # 0 left, 1 right
-            sign = 1.0 - 2.0 * side.float()  # the left arm is at +y: the base stands to the drawer's -y
+            side, sign = self._draw_side(env_idx)  # the left arm is at +y: the base stands to the drawer's -y
             work_local = torch.stack([torch.full((b,), -CAB_HALF[0] - DRAWER_OUT - REACH), -sign * ARM_Y], -1)
             door_goal = room.local_to_world(d_xy, d_yaw, torch.tensor([[-APPROACH, 0.0]]).expand(b, 2))
             self.set_var("nav_goal_0", torch.cat([door_goal, d_yaw[:, None]], -1), env_idx)

@@ -70,8 +70,7 @@ class FetchDeliverEnv(SegmentedTask):
             t_yaw = torch.pi + self._rand(env_idx, -0.3, 0.3)
             room.place(self.counter, torch.cat([c_xy, zeros], -1), c_yaw)
             room.place(self.table, torch.cat([t_xy, zeros], -1), t_yaw)
-            side = self._randint(env_idx, 2)  # 0 left, 1 right
-            sign = 1.0 - 2.0 * side.float()  # +y for the left arm
+            side, sign = self._draw_side(env_idx)  # +y for the left arm
             front = -COUNTER_HALF[0]
             cup_local = torch.stack([front + 0.17 + self._rand(env_idx, -0.03, 0.03),
                                      sign * ARM_Y + self._rand(env_idx, -0.03, 0.03)], -1)

@@ -58,11 +58,8 @@ class PressButtonEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            c = self._rand_pose(env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
-            c_xy, c_yaw = c[:, :2], c[:, 2]
-            room.place(self.console, torch.cat([c_xy, torch.zeros(b, 1)], -1), c_yaw)
-            side = self._randint(env_idx, 2)  # 0 left, 1 right
-            sign = 1.0 - 2.0 * side.float()  # +y for the left arm
+            c_xy, c_yaw = self._place_on_floor("console", env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            side, sign = self._draw_side(env_idx)  # sign: +1 for the left arm (at +y)
             local = torch.stack([BUTTON_X + self._rand(env_idx, -0.04, 0.04),
                                  sign * BUTTON_Y + self._rand(env_idx, -0.04, 0.04)], -1)
             button_xyz = torch.cat([room.local_to_world(c_xy, c_yaw, local),

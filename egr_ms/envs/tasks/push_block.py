@@ -50,11 +50,8 @@ class PushBlockEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            t = self._rand_pose(env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
-            t_xy, t_yaw = t[:, :2], t[:, 2]
-            room.place(self.table, torch.cat([t_xy, torch.zeros(b, 1)], -1), t_yaw)
-            side = self._randint(env_idx, 2)  # 0 left, 1 right
-            sign = 1.0 - 2.0 * side.float()
+            t_xy, t_yaw = self._place_on_floor("table", env_idx, (1.0, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            side, sign = self._draw_side(env_idx)  # sign: +1 for the left arm (at +y)
             front = -TABLE_HALF[0]
             bx = front + 0.18 + self._rand(env_idx, -0.02, 0.02)
             by = sign * 0.23 + self._rand(env_idx, -0.02, 0.02)

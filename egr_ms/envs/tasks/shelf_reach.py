@@ -72,11 +72,8 @@ class ShelfReachEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            s = self._rand_pose(env_idx, (1.2, 1.8), (-1.0, 1.0), (-0.3, 0.3))
-            s_xy, s_yaw = s[:, :2], s[:, 2]
-            room.place(self.shelf, torch.cat([s_xy, torch.zeros(b, 1)], -1), s_yaw)
-            side = self._randint(env_idx, 2)  # 0 left, 1 right
-            sign = 1.0 - 2.0 * side.float()  # +y for the left arm
+            s_xy, s_yaw = self._place_on_floor("shelf", env_idx, (1.2, 1.8), (-1.0, 1.0), (-0.3, 0.3))
+            side, sign = self._draw_side(env_idx)  # sign: +1 for the left arm (at +y)
             depth = self._rand(env_idx, *DEPTH)  # drawn even when fixed, so the other draws stay the same
             if options.get("can_depth") is not None:
                 depth = torch.full((b,), float(options["can_depth"]))
