@@ -5,8 +5,9 @@ Control modes (action layout in ``egr_ms.layout``):
   delta position (torso frame), left gripper, right arm EE delta position, right gripper.
 - ``pd_joint_delta_pos`` (18 dims): the same with the two arms as 6 joint-position deltas each.
 
-Sensors: ``head`` (torso, forward and down), ``left_wrist`` and ``right_wrist`` (on the hands, looking between
-the fingers), all RGB + segmentation at 64x64 by default, and ``tactile``: a depth camera inside the right
+Sensors: ``head`` (torso, forward and down), ``left_wrist`` and ``right_wrist`` (on the hands, looking along
+the approach axis past the fingertips), all RGB + segmentation at 64x64 by default, and ``tactile``: a depth
+camera inside the right
 gripper's fingertip pad (32x32) whose picture ``egr_ms.envs.tactile`` turns into a GelSight-style image.
 """
 
