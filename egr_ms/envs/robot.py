@@ -7,8 +7,8 @@ Control modes (action layout in ``egr_ms.layout``):
 
 Sensors: ``head`` (torso, forward and down), ``left_wrist`` and ``right_wrist`` (on the hands, looking along
 the approach axis past the fingertips), all RGB + segmentation at 64x64 by default, and ``tactile``: a depth
-camera inside the right
-gripper's fingertip pad (32x32) whose picture ``egr_ms.envs.tactile`` turns into a GelSight-style image.
+camera inside the right gripper's fingertip pad (32x32) whose picture ``egr_ms.envs.tactile`` turns into a
+GelSight-style image.
 """
 
 from __future__ import annotations
