@@ -63,13 +63,10 @@ class FetchDeliverEnv(SegmentedTask):
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):
             b = len(env_idx)
-            zeros = torch.zeros(b, 1)
-            c_xy = torch.stack([self._rand(env_idx, 1.8, 2.2), self._rand(env_idx, -1.0, 1.0)], -1)
-            c_yaw = self._rand(env_idx, -0.3, 0.3)
-            t_xy = torch.stack([self._rand(env_idx, -2.2, -1.8), self._rand(env_idx, -1.0, 1.0)], -1)
-            t_yaw = torch.pi + self._rand(env_idx, -0.3, 0.3)
-            room.place(self.counter, torch.cat([c_xy, zeros], -1), c_yaw)
-            room.place(self.table, torch.cat([t_xy, zeros], -1), t_yaw)
+            c_xy, c_yaw = self._place_on_floor("counter", env_idx, (1.8, 2.2), (-1.0, 1.0), (-0.3, 0.3))
+            # the table faces the counter across the room
+            t_xy, t_yaw = self._place_on_floor("table", env_idx, (-2.2, -1.8), (-1.0, 1.0),
+                                               (torch.pi - 0.3, torch.pi + 0.3))
             side, sign = self._draw_side(env_idx)  # +y for the left arm
             front = -COUNTER_HALF[0]
             cup_local = torch.stack([front + 0.17 + self._rand(env_idx, -0.03, 0.03),
@@ -84,8 +81,7 @@ class FetchDeliverEnv(SegmentedTask):
             self.set_var("nav_goal_0", room.work_place(c_xy, c_yaw, front - STANDOFF), env_idx)
             self.set_var("nav_goal_1", room.work_place(t_xy, t_yaw, front - STANDOFF), env_idx)
             self.set_var("tray_xy", tray_xy, env_idx)
-            start = torch.stack([self._rand(env_idx, -0.7, -0.2), self._rand(env_idx, -0.8, 0.8),
-                                 self._rand(env_idx, -0.5, 0.5)], -1)
+            start = self._rand_pose(env_idx, (-0.7, -0.2), (-0.8, 0.8), (-0.5, 0.5))
             self._reset_robot(env_idx, start)
             cup_c = self.draw_colors(env_idx, "cup_color", ("cup",))
             self.draw_colors(env_idx, "tray_color", ("tray",), avoid=cup_c)
