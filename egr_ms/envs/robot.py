@@ -201,17 +201,24 @@ class MobileBimanual(BaseAgent):
         q = self.robot.get_qpos()
         return torch.stack([q[:, [self._qidx[j] for j in U.finger_joint_names(s)]].sum(-1) for s in U.SIDES], -1)
 
+    def to_base_frame(self, d: torch.Tensor) -> torch.Tensor:
+        """(B, 3) world vectors (displacements) in the base frame, the frame of the base velocity command and,
+        up to the torso's offset, of the arms' EE deltas: the world turned by the base yaw about z."""
+        yaw = self.base_pose[:, 2]
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        return torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
+
     def tcp_pose_in_base(self, side: str) -> torch.Tensor:
         """(B, 7) tool-centre pose (xyz, wxyz) in the base frame.
 
         The base frame is the world frame turned by the base yaw about z and shifted by the base x, y (the
         base joints are x, y, yaw); written out here because generic pose algebra costs ~1 ms per step.
         """
-        x, y, yaw = self.base_pose.unbind(-1)
+        base = self.base_pose
         world = self.tcp[side].pose.raw_pose
-        c, s = torch.cos(yaw), torch.sin(yaw)
-        dx, dy = world[:, 0] - x, world[:, 1] - y
-        p = torch.stack([c * dx + s * dy, -s * dx + c * dy, world[:, 2]], -1)
+        offset = torch.cat([base[:, :2], torch.zeros_like(base[:, :1])], -1)
+        p = self.to_base_frame(world[:, :3] - offset)
+        yaw = base[:, 2]
         # q_base^-1 * q with q_base = (cos(yaw/2), 0, 0, sin(yaw/2))
         hc, hs = torch.cos(yaw / 2), torch.sin(yaw / 2)
         w, qx, qy, qz = world[:, 3:].unbind(-1)

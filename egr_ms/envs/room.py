@@ -106,6 +106,15 @@ def yaw_quat(yaw: torch.Tensor) -> torch.Tensor:
     return torch.stack([torch.cos(yaw / 2), torch.zeros_like(yaw), torch.zeros_like(yaw), torch.sin(yaw / 2)], -1)
 
 
+def wrap_angle(a: torch.Tensor) -> torch.Tensor:
+    """Angles wrapped to [-pi, pi).
+
+    >>> round(wrap_angle(torch.tensor([3.5 * torch.pi])).item(), 4)  # 3.5 pi is -0.5 pi
+    -1.5708
+    """
+    return torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi
+
+
 def quat_x_axis(q: torch.Tensor) -> torch.Tensor:
     """(B, 3) the x axis (R @ e_x) of (B, 4) wxyz rotations: a SAPIEN camera's view direction, the pad's
     outward normal."""

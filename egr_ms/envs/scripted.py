@@ -12,19 +12,12 @@ from egr_ms import layout
 from egr_ms.envs.robot import EE_STEP
 
 
-def _in_base_frame(env, d: torch.Tensor) -> torch.Tensor:
-    """(B, 3) world displacements expressed in the base frame (the EE controllers' torso frame axes)."""
-    yaw = env.agent.base_pose[:, 2]
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
-
-
 def _servo(env, side: str, point, target: torch.Tensor, steps: int) -> tuple[dict, dict]:
     obs = info = None
     target = target.to(env.device).reshape(-1, 3).expand(env.num_envs, 3)
     for _ in range(steps):
         action = torch.zeros(env.num_envs, layout.ACTION_DIM, device=env.device)
-        action[:, layout.ARM_SLICES[side]] = (_in_base_frame(env, target - point()) / EE_STEP).clamp(-1, 1)
+        action[:, layout.ARM_SLICES[side]] = (env.agent.to_base_frame(target - point()) / EE_STEP).clamp(-1, 1)
         action[:, layout.LEFT_GRIPPER] = action[:, layout.RIGHT_GRIPPER] = layout.GRIPPER_OPEN
         obs, _, _, _, info = env.step(action)
     return obs, info

@@ -202,7 +202,7 @@ class SegmentedTask(BimanualEnv):
     def base_near(self, goal: torch.Tensor, pos_tol: float = 0.04, yaw_tol: float = 0.1) -> torch.Tensor:
         """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw)."""
         base = self.agent.base_pose
-        dyaw = torch.remainder(base[:, 2] - goal[:, 2] + torch.pi, 2 * torch.pi) - torch.pi
+        dyaw = room.wrap_angle(base[:, 2] - goal[:, 2])
         return (torch.linalg.norm(base[:, :2] - goal[:, :2], dim=-1) < pos_tol) & (dyaw.abs() < yaw_tol)
 
     def grasped_by_active_arm(self, actor, min_force: float = 0.5) -> torch.Tensor:

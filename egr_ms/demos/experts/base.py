@@ -5,10 +5,6 @@ step it reads privileged state (object poses, work places, the task's segment in
 12-dim action (``egr_ms.layout``): base velocity toward a work place, EE deltas toward targets, gripper
 commands. All experts share these primitives, gains and speeds, so demonstrations have one "operator style"
 (homogeneous, like real teleoperated data).
-
->>> import torch
->>> round(wrap_angle(torch.tensor([3.5 * torch.pi])).item(), 4)  # 3.5 pi is -0.5 pi
--1.5708
 """
 
 from __future__ import annotations
@@ -17,6 +13,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.envs.robot import BASE_VEL, EE_STEP
+from egr_ms.envs.room import wrap_angle
 from egr_ms.envs.task_base import ARMS, SegmentedTask
 
 DRIVE_GAIN = 1.5  # 1/s: base speed per metre of remaining distance (slows down on arrival)
@@ -28,17 +25,6 @@ CLOSE_STEPS = 8  # control steps a gripper gets to close before the arm moves on
 RELEASE_STEPS = 10  # control steps a gripper gets to open before the arm moves on
 
 
-def wrap_angle(a: torch.Tensor) -> torch.Tensor:
-    return torch.remainder(a + torch.pi, 2 * torch.pi) - torch.pi
-
-
-def to_base_frame(env: SegmentedTask, d: torch.Tensor) -> torch.Tensor:
-    """(B, 3) world displacements in the base frame (the frame of the base and the arms' EE deltas)."""
-    yaw = env.agent.base_pose[:, 2]
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    return torch.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1], d[:, 2]], -1)
-
-
 def drive_action(env: SegmentedTask, goal: torch.Tensor) -> torch.Tensor:
     """(B, 3) normalised base command toward ``goal`` (B, 3: x, y, yaw)."""
     base = env.agent.base_pose
@@ -46,7 +32,7 @@ def drive_action(env: SegmentedTask, goal: torch.Tensor) -> torch.Tensor:
     dist = torch.linalg.norm(d[:, :2], dim=-1)
     heading = torch.atan2(d[:, 1], d[:, 0])
     want_yaw = torch.where(dist > FACE_GOAL_FROM, heading, goal[:, 2])
-    v = to_base_frame(env, d)[:, :2] * DRIVE_GAIN
+    v = env.agent.to_base_frame(d)[:, :2] * DRIVE_GAIN
     speed = torch.linalg.norm(v, dim=-1, keepdim=True).clamp(min=1e-6)
     v = v * (speed.clamp(max=BASE_VEL[0]) / speed)  # keep the direction, cap the speed
     w = (TURN_GAIN * wrap_angle(want_yaw - base[:, 2])).clamp(-BASE_VEL[2], BASE_VEL[2])
@@ -56,7 +42,7 @@ def drive_action(env: SegmentedTask, goal: torch.Tensor) -> torch.Tensor:
 def arm_action(env: SegmentedTask, side: torch.Tensor | str, target: torch.Tensor) -> torch.Tensor:
     """(B, 3) normalised EE delta moving arm ``side`` (name, or (B,) index into ARMS) toward ``target``."""
     tcp = tcp_of(env, side)
-    return (to_base_frame(env, target - tcp) * ARM_GAIN / EE_STEP).clamp(-1, 1)
+    return (env.agent.to_base_frame(target - tcp) * ARM_GAIN / EE_STEP).clamp(-1, 1)
 
 
 def tcp_of(env: SegmentedTask, side: torch.Tensor | str) -> torch.Tensor:
