@@ -3,6 +3,7 @@
 Usage:
     python -m egr_ms.bench env [--steps 200] [--json]
     python -m egr_ms.bench tasks [--steps 100] [--json]
+    python -m egr_ms.bench collect [--episodes 4] [--json]
 
 ``env``: median (of 3 runs) control steps per second of our robot with all four sensors (head, two wrists, tactile;
 rgb+segmentation) on this machine, and in the same run ManiSkill's stock ``TwoRobotPickCube-v1`` with two
@@ -11,6 +12,11 @@ rgb+segmentation) on this machine, and in the same run ManiSkill's stock ``TwoRo
 
 ``tasks``: control steps per second of every benchmark task with all sensors and its evidence hook, under
 seeded random actions. ``--json``: an object mapping task id to steps/s.
+
+``collect``: demonstration collection (expert, every sensor rendered, evidence, HDF5 writes) in recorded frames per
+second of wall time, with one and with two worker processes, on the same episodes (PushBlock and TidyBlock seeds
+into temporary folders; the two-worker figure includes starting the workers). Keys: ``frames_per_s_1``,
+``frames_per_s_2``, ``speedup``.
 """
 
 from __future__ import annotations
@@ -75,6 +81,23 @@ def bench_tasks(steps: int = 100) -> dict:
     return out
 
 
+def bench_collect(episodes: int = 4) -> dict:
+    import tempfile
+
+    from egr_ms.demos.collect import collect
+
+    tasks = ["EGR-PushBlock-v0", "EGR-TidyBlock-v0"]
+    out = {}
+    for workers in (1, 2):
+        with tempfile.TemporaryDirectory() as tmp:
+            summary = collect(tasks, episodes, seed=0, out=tmp, num_workers=workers, progress=False)
+        frames = sum(summary[t]["new_frames"] for t in tasks)
+        out[f"frames_per_s_{workers}"] = frames / summary["_wall_seconds"]
+        out["frames"] = frames
+    out["speedup"] = out["frames_per_s_2"] / out["frames_per_s_1"]
+    return out
+
+
 def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
     width = max(len(k) for k, _ in rows)
     print(title)
@@ -84,7 +107,7 @@ def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("name", choices=["env", "tasks"], help="which benchmark")
+    parser.add_argument("name", choices=["env", "tasks", "collect"], help="which benchmark")
     parser.add_argument("--steps", type=int, default=None, help="steps per measurement (env 200, tasks 100)")
     parser.add_argument("--no-vec", action="store_true", help="skip the two-worker AsyncVectorEnv figure")
     parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
@@ -93,6 +116,12 @@ def main(argv: list[str] | None = None) -> dict:
         res = bench_tasks(args.steps or 100)
         _print_table("Task step rate on this machine (all sensors + evidence, random actions), steps/s",
                      [(k, f"{v:.1f}") for k, v in res.items()])
+    if args.name == "collect":
+        res = bench_collect()
+        _print_table(f"Demonstration collection on this machine ({res['frames']} frames, all sensors, HDF5)",
+                     [("1 worker, frames/s", f"{res['frames_per_s_1']:.1f}"),
+                      ("2 workers, frames/s", f"{res['frames_per_s_2']:.1f}"),
+                      ("speedup", f"{res['speedup']:.2f}x")])
     if args.name == "env":
         res = bench_env(args.steps or 200, vec=not args.no_vec)
         rows = [

@@ -1,13 +1,16 @@
 """The main job: run the pipeline's stages in order, resumably, and summarise them.
 
 Usage:
-    python -m egr_ms.pipeline [--out runs/quick] [--force]
+    python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force]
 
 Stages that exist so far (later issues add collect, curate, train, eval and report):
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
 - ``evidence``: one evidence strip per benchmark task (``evidence/<task>.png``);
 - ``bench_env``: the env step-rate benchmark against ManiSkill's stock two-Panda env (``bench_env.json``);
-- ``bench_tasks``: steps/s of every task with all sensors (``bench_tasks.json``).
+- ``bench_tasks``: steps/s of every task with all sensors (``bench_tasks.json``);
+- ``demos_train``: the profile's training demonstrations (``demos/train/``, summary ``demos_train.json``);
+- ``benchmark``: evaluation demonstrations (``demos/eval/``) curated into a benchmark (``benchmark/``), with the
+  filter funnel (``funnel.md``); the package ships the same benchmark (``egr_ms/benchmark/``).
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
@@ -15,45 +18,68 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
 
-
-def _write_json(path: Path, obj: dict) -> None:
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}")
-    tmp.write_text(json.dumps(obj, indent=2) + "\n")
-    os.replace(tmp, path)
+from egr_ms.fileio import write_json
+from egr_ms.profiles import Profile, get_profile
 
 
-def stage_sensors(out: Path) -> Path:
+def stage_sensors(out: Path, profile: Profile) -> Path:
     from egr_ms.envs.contact_sheet import make_contact_sheet
 
     return Path(make_contact_sheet(str(out / "sensors.png")))
 
 
-def stage_evidence(out: Path) -> Path:
+def stage_evidence(out: Path, profile: Profile) -> Path:
     from egr_ms.envs.evidence_strip import main as strips
 
     strips(["--out", str(out / "evidence")])
     return out / "evidence"
 
 
-def stage_bench_env(out: Path) -> Path:
+def stage_bench_env(out: Path, profile: Profile) -> Path:
     from egr_ms.bench import bench_env
 
     path = out / "bench_env.json"
-    _write_json(path, bench_env())
+    write_json(path, bench_env())
     return path
 
 
-def stage_bench_tasks(out: Path) -> Path:
+def stage_bench_tasks(out: Path, profile: Profile) -> Path:
     from egr_ms.bench import bench_tasks
 
     path = out / "bench_tasks.json"
-    _write_json(path, bench_tasks())
+    write_json(path, bench_tasks())
     return path
+
+
+def stage_demos_train(out: Path, profile: Profile) -> Path:
+    from egr_ms.demos.collect import collect, print_summary
+    from egr_ms.envs import TASK_IDS
+
+    d = profile.demos
+    summary = collect(list(TASK_IDS), d.train_episodes, d.train_seed, out / "demos" / "train", d.num_workers)
+    print_summary(summary)
+    return write_json(out / "demos_train.json", summary)
+
+
+def stage_benchmark(out: Path, profile: Profile) -> Path:
+    from egr_ms.demos import benchmark, curate
+    from egr_ms.demos.collect import collect, print_summary
+    from egr_ms.envs import TASK_IDS
+    from egr_ms.fileio import atomic_path
+
+    d = profile.demos
+    print_summary(collect(list(TASK_IDS), d.eval_episodes, d.eval_seed, out / "demos" / "eval", d.num_workers))
+    bench = benchmark.build(out / "demos" / "eval", out / "benchmark")
+    table = curate.funnel_markdown(bench["funnel"], bench["vision_tasks"])
+    print(table)
+    with atomic_path(out / "funnel.md") as tmp:
+        tmp.write_text(f"# Benchmark funnel ({bench['episodes']} evaluation episodes, seeds {d.eval_seed}..)\n\n"
+                       f"{table}\n")
+    return out / "funnel.md"
 
 
 def _task_strips() -> list[str]:
@@ -63,20 +89,27 @@ def _task_strips() -> list[str]:
 
 
 # stage -> (its output files relative to --out, the function that makes them)
-STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path], Path]]] = {
+STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path, Profile], Path]]] = {
     "sensors": (lambda: ["sensors.png"], stage_sensors),
     "evidence": (_task_strips, stage_evidence),
     "bench_env": (lambda: ["bench_env.json"], stage_bench_env),
     "bench_tasks": (lambda: ["bench_tasks.json"], stage_bench_tasks),
+    "demos_train": (lambda: ["demos_train.json"], stage_demos_train),
+    "benchmark": (lambda: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
 }
 
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--out", default="runs/quick", help="folder for the stage outputs")
+    parser.add_argument("--profile", default="quick", help="quick (the README's main job), smoke or paper")
+    parser.add_argument("--out", default=None, help="folder for the stage outputs (default runs/<profile>)")
     parser.add_argument("--force", action="store_true", help="re-run stages whose output exists")
     args = parser.parse_args(argv)
-    out = Path(args.out)
+    try:
+        profile = get_profile(args.profile)
+    except ValueError as e:
+        parser.error(str(e))
+    out = Path(args.out or f"runs/{profile.name}")
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
     for name, (outputs, run) in STAGES.items():
@@ -85,7 +118,7 @@ def main(argv: list[str] | None = None) -> dict:
             summary[name] = ("skipped (done)", 0.0, targets[0] if len(targets) == 1 else out / name)
             continue
         t0 = time.perf_counter()
-        path = run(out)
+        path = run(out, profile)
         summary[name] = ("ran", time.perf_counter() - t0, path)
     print(f"\n{'stage':<12} {'status':<16} {'wall s':>8}  output")
     for name, (status, wall, path) in summary.items():

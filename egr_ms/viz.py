@@ -8,6 +8,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from egr_ms.fileio import atomic_path
+
 
 def to_numpy_image(x) -> np.ndarray:
     """(H, W, C) uint8 numpy array from a torch / numpy image, dropping a leading batch dim of 1."""
@@ -55,9 +57,7 @@ def grid(rows: list[list[np.ndarray]], pad: int = 2) -> np.ndarray:
 def write_png(path: str | os.PathLike, rgb: np.ndarray) -> Path:
     """Write an RGB image atomically (a crash never leaves half a PNG)."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp{os.getpid()}.png")
-    if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
-        raise OSError(f"could not write {path}")
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), np.ascontiguousarray(rgb[..., ::-1])):
+            raise OSError(f"could not write {path}")
     return path

@@ -70,7 +70,8 @@ def _assert_head_sees_goal_wrists_see_floor(env, obs, info, where):
     assert float(E[1:3].abs().max()) == 0.0, (where, E, info["focal_area"])
     for cam in ("left_wrist", "right_wrist"):
         floor, other = _view_fractions(env, obs, cam)
-        assert floor > 0.9 and other == 0.0, (where, cam, floor, other)  # the rest is the robot's own parts
+        # the rest is the robot's own parts (the wrist camera, tilted back, sees its fingers)
+        assert floor > 0.6 and other == 0.0, (where, cam, floor, other)
 
 
 def _arm_to(env, arm, target, steps, grip):

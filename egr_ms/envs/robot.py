@@ -80,7 +80,10 @@ def _camera_quat(pitch: float) -> list[float]:
     return [float(np.cos(pitch / 2)), 0.0, float(np.sin(pitch / 2)), 0.0]
 
 
-WRIST_QUAT = _camera_quat(-0.15)  # along the approach axis, tilted slightly forward (away from the base)
+HEAD_FOV = 1.0  # rad (57 deg): wide enough for the room ahead, narrow enough that objects on a table cover
+# pixels at 64x64 (the head must be "useful" in manipulation, appendix B Filter 2)
+WRIST_QUAT = _camera_quat(0.3)  # along the approach axis, tilted back toward the base: the view covers the
+# gripper's work space, not the room ahead (driving up to furniture, the wrists see it only on arrival)
 
 
 @register_agent()
@@ -108,7 +111,7 @@ class MobileBimanual(BaseAgent):
     @property
     def _sensor_configs(self):
         return [
-            CameraConfig("head", pose=sapien.Pose(), width=64, height=64, fov=1.25, near=0.05, far=12,
+            CameraConfig("head", pose=sapien.Pose(), width=64, height=64, fov=HEAD_FOV, near=0.05, far=12,
                          entity_uid=U.HEAD_CAMERA_LINK),
             *[
                 CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], WRIST_QUAT),

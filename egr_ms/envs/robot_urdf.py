@@ -21,6 +21,8 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from egr_ms.fileio import atomic_path
+
 ROBOT_UID = "egr_bimanual"
 
 # --- dimensions -------------------------------------------------------------------------------------- #
@@ -266,8 +268,7 @@ def write_urdfs(folder: str | os.PathLike | None = None) -> dict[str, Path]:
     for key, text in texts.items():
         path = root / f"{ROBOT_UID}_{key}.urdf"
         if not path.exists() or path.read_text() != text:
-            tmp = path.with_suffix(f".tmp{os.getpid()}")
-            tmp.write_text(text)
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                tmp.write_text(text)
         paths[key] = path
     return paths

@@ -377,4 +377,14 @@ class SegmentedTask(BimanualEnv):
         super().set_state_dict(state, env_idx)
         idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx.to(self.device)
         if task is not None:
-            self._set_task_state(task, idx)
+            self._set_task_state(dict(_flat_items(task)), idx)
+
+
+def _flat_items(tree: dict, prefix: str = ""):
+    """(key, value) pairs of a nested dict with "/"-joined keys: task states read back from HDF5 come nested
+    (``color/block`` is a group there)."""
+    for k, v in tree.items():
+        if isinstance(v, dict):
+            yield from _flat_items(v, f"{prefix}{k}/")
+        else:
+            yield f"{prefix}{k}", v

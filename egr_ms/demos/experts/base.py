@@ -16,7 +16,8 @@ from egr_ms.envs.robot import BASE_VEL, EE_STEP
 from egr_ms.envs.room import wrap_angle
 from egr_ms.envs.task_base import ARMS, SegmentedTask
 
-DRIVE_GAIN = 1.5  # 1/s: base speed per metre of remaining distance (slows down on arrival)
+DRIVE_GAIN = 3.0  # 1/s: base speed per metre of remaining distance (slows down on arrival; a brisk arrival keeps
+# the final approach, where the wrist cameras see the furniture, to a short part of a NAV segment)
 TURN_GAIN = 2.0  # 1/s: yaw rate per radian of heading error
 FACE_GOAL_FROM = 0.5  # m: farther than this the base drives facing its goal, nearer it turns to the goal yaw
 ARM_GAIN = 0.8  # fraction of the remaining EE error commanded per step (capped at EE_STEP)

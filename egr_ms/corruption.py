@@ -1,0 +1,198 @@
+"""Rectangle-erasure corruption operators (paper appendix Tables 2 and 3). Pure torch, no simulator.
+
+Two operators act on float images (B, C, H, W) normalised to [-1, 1], each image independently:
+
+- ``training_erasure`` (Table 2, the operator C_m inside L_inv and L_suff): 2-5 rectangles, total erased-area
+  fraction U(0.30, 0.80), aspect exp(U(-1, 1)), top-left uniform, per-pixel U(-1, 1) noise fill.
+- ``evaluation_erasure`` (Table 3, the NoUseless / UsefulOnly / SingleUseful regimes): 1-3 rectangles, total
+  area U(0.30, 0.70), aspect U(0.5, 2.0), Gaussian placement about the centre (sigma 0.1 W, 0.1 H), black
+  fill. The paper's "0 (black)" is a pixel value; in [-1, 1] normalisation black is -1, the default ``fill``.
+
+The paper gives only the *total* area of the k rectangles. Our choices, which the tests pin down:
+- the total is split over the k rectangles by a flat Dirichlet(1, ..., 1) draw (a uniform point on the simplex),
+  so sizes vary from a large occluder plus slivers to k equal pieces; aspect = width / height, so a rectangle
+  of area a has height sqrt(a / aspect) and width sqrt(a * aspect), rounded to whole pixels (at least 1);
+- a side longer than the image is clipped to the image (the area shrinks; this keeps the drawn aspect for
+  every rectangle that fits, and happens only for a large fraction at an extreme aspect);
+- "top-left uniform" draws the top-left corner uniformly among the positions where the rectangle fits
+  (torchvision's RandomErasing does the same), and the centre placement clips the rectangle to fit;
+- rectangles may overlap, so the realised erased fraction is at most the drawn total (about 0.1 below it on
+  average for the training operator; ``tests/test_corruption.py`` measures it).
+
+>>> g = torch.Generator().manual_seed(0)
+>>> x = torch.zeros(4, 3, 64, 64)
+>>> y, m = training_erasure(x, g, return_mask=True)
+>>> y.shape, m.shape
+(torch.Size([4, 3, 64, 64]), torch.Size([4, 64, 64]))
+>>> bool(((y == 0) | m[:, None]).all()), bool(y.abs().max() <= 1)  # only erased pixels change
+(True, True)
+>>> z = evaluation_erasure(x, g)
+>>> sorted(z.unique().tolist())  # black rectangles on the grey image
+[-1.0, 0.0]
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+
+PLACEMENTS = ("uniform", "center")
+
+
+@dataclass(frozen=True)
+class RectangleSpec:
+    """Ranges of one rectangle-erasure operator; the defaults are the training operator (Table 2)."""
+
+    count: tuple[int, int] = (2, 5)  # inclusive range of the number of rectangles, drawn uniformly
+    area: tuple[float, float] = (0.30, 0.80)  # total erased-area fraction, drawn uniformly
+    aspect: tuple[float, float] = (math.exp(-1.0), math.exp(1.0))  # width / height of each rectangle
+    log_aspect: bool = True  # True: aspect = exp(U(log lo, log hi)) (Table 2); False: U(lo, hi) (Table 3)
+    placement: str = "uniform"  # "uniform": top-left uniform where it fits; "center": Gaussian about the centre
+    center_sigma: float = 0.10  # std of the centre placement as a fraction of H and W (Table 3)
+
+    def __post_init__(self):
+        if not 1 <= self.count[0] <= self.count[1]:
+            raise ValueError(f"count must satisfy 1 <= lo <= hi, got {self.count}")
+        if not 0.0 < self.area[0] <= self.area[1] <= 1.0:
+            raise ValueError(f"area must satisfy 0 < lo <= hi <= 1, got {self.area}")
+        if not 0.0 < self.aspect[0] <= self.aspect[1]:
+            raise ValueError(f"aspect must satisfy 0 < lo <= hi, got {self.aspect}")
+        if self.placement not in PLACEMENTS:
+            raise ValueError(f"unknown placement {self.placement!r}; choose from {', '.join(PLACEMENTS)}")
+        if self.center_sigma < 0:
+            raise ValueError(f"center_sigma must be >= 0, got {self.center_sigma}")
+
+
+TRAIN_SPEC = RectangleSpec()
+EVAL_SPEC = RectangleSpec(count=(1, 3), area=(0.30, 0.70), aspect=(0.5, 2.0), log_aspect=False, placement="center")
+
+
+@dataclass(frozen=True)
+class Rectangles:
+    """Rectangles drawn for N images; slot k of image n is used iff ``valid[n, k]``."""
+
+    top: torch.Tensor  # (N, K) long, row of the top edge
+    left: torch.Tensor  # (N, K) long, column of the left edge
+    height: torch.Tensor  # (N, K) long, in pixels, 1..H
+    width: torch.Tensor  # (N, K) long, in pixels, 1..W
+    valid: torch.Tensor  # (N, K) bool, the first ``count`` slots
+    area: torch.Tensor  # (N,) float, the drawn total area fraction
+    aspect: torch.Tensor  # (N, K) float, the drawn width / height (before rounding and clipping)
+
+
+def _uniform(n: tuple[int, ...], lo: float, hi: float, g: torch.Generator) -> torch.Tensor:
+    return lo + (hi - lo) * torch.rand(n, generator=g, device=g.device)
+
+
+def sample_rectangles(n: int, height: int, width: int, spec: RectangleSpec, generator: torch.Generator) -> Rectangles:
+    """Draw the rectangles of ``n`` images of size (height, width); vectorised over images and slots."""
+    g, k_max = generator, spec.count[1]
+    count = torch.randint(spec.count[0], k_max + 1, (n,), generator=g, device=g.device)
+    valid = torch.arange(k_max, device=g.device)[None] < count[:, None]  # (N, K)
+    total = _uniform((n,), *spec.area, g)
+    # Flat Dirichlet over the active slots: normalised Exp(1) draws (-log of a uniform in (0, 1]).
+    e = -torch.log(1.0 - torch.rand(n, k_max, generator=g, device=g.device)) * valid
+    share = e / e.sum(1, keepdim=True).clamp_min(1e-12)
+    lo, hi = spec.aspect
+    if spec.log_aspect:
+        aspect = torch.exp(_uniform((n, k_max), math.log(lo), math.log(hi), g))
+    else:
+        aspect = _uniform((n, k_max), lo, hi, g)
+    pixels = total[:, None] * share * (height * width)
+    h = torch.sqrt(pixels / aspect).round().long().clamp(1, height)
+    w = torch.sqrt(pixels * aspect).round().long().clamp(1, width)
+    if spec.placement == "uniform":
+        top = (torch.rand(n, k_max, generator=g, device=g.device) * (height - h + 1)).floor().long()
+        left = (torch.rand(n, k_max, generator=g, device=g.device) * (width - w + 1)).floor().long()
+    else:
+        cy = height / 2 + spec.center_sigma * height * torch.randn(n, k_max, generator=g, device=g.device)
+        cx = width / 2 + spec.center_sigma * width * torch.randn(n, k_max, generator=g, device=g.device)
+        top = torch.minimum((cy - h / 2).round().long().clamp_min(0), height - h)
+        left = torch.minimum((cx - w / 2).round().long().clamp_min(0), width - w)
+    return Rectangles(top, left, h, w, valid, total, aspect)
+
+
+def rectangle_mask(rects: Rectangles, height: int, width: int) -> torch.Tensor:
+    """(N, H, W) bool: pixels covered by at least one valid rectangle."""
+    rows = torch.arange(height, device=rects.top.device)[None, None, :, None]  # (1, 1, H, 1)
+    cols = torch.arange(width, device=rects.top.device)[None, None, None, :]  # (1, 1, 1, W)
+    top, left = rects.top[..., None, None], rects.left[..., None, None]  # (N, K, 1, 1)
+    inside = (rows >= top) & (rows < top + rects.height[..., None, None])
+    inside = inside & (cols >= left) & (cols < left + rects.width[..., None, None])
+    return (inside & rects.valid[..., None, None]).any(1)
+
+
+def erase(
+    images: torch.Tensor, spec: RectangleSpec, generator: torch.Generator, fill: float | None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Erase rectangles drawn from ``spec`` in each image; ``fill`` None means per-pixel U(-1, 1) noise.
+
+    images: float (B, C, H, W) in [-1, 1]; returns the corrupted copy (B, C, H, W) and the mask (B, H, W).
+    """
+    if not images.is_floating_point():
+        raise TypeError(f"images must be float in [-1, 1] (see policy.images_to_float), got {images.dtype}")
+    b, _, h, w = images.shape
+    mask = rectangle_mask(sample_rectangles(b, h, w, spec, generator), h, w).to(images.device)
+    if fill is None:
+        # Noise for every pixel, kept only under the mask: simpler than gathering masked pixels, and cheap.
+        values = (torch.rand(images.shape, generator=generator, device=generator.device) * 2 - 1).to(images)
+    else:
+        values = torch.full_like(images, fill)
+    return torch.where(mask[:, None], values, images), mask
+
+
+def training_erasure(
+    images: torch.Tensor, generator: torch.Generator, *, spec: RectangleSpec = TRAIN_SPEC, return_mask: bool = False
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """The training operator C_m (Table 2): noise-filled rectangles. images (B, C, H, W) float in [-1, 1]."""
+    out, mask = erase(images, spec, generator, fill=None)
+    return (out, mask) if return_mask else out
+
+
+def evaluation_erasure(
+    images: torch.Tensor,
+    generator: torch.Generator,
+    *,
+    fill: float = -1.0,
+    spec: RectangleSpec = EVAL_SPEC,
+    return_mask: bool = False,
+) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+    """The deployment operator (Table 3): centre-biased rectangles of ``fill`` (-1 = black in [-1, 1])."""
+    out, mask = erase(images, spec, generator, fill=fill)
+    return (out, mask) if return_mask else out
+
+
+Operator = Callable[[torch.Tensor, torch.Generator], torch.Tensor]
+
+
+def corrupt_sensors(
+    images: Mapping[str, torch.Tensor],
+    corrupt: torch.Tensor,
+    sensors: Sequence[str],
+    operator: Operator,
+    generator: torch.Generator,
+) -> dict[str, torch.Tensor]:
+    """Apply ``operator`` to sensor ``sensors[i]`` of sample b wherever ``corrupt[b, i]``.
+
+    images: {sensor: (B, C, H, W)}; corrupt: (B, M) bool with M = len(sensors). Each (sample, sensor) gets its
+    own draw. Sensors not in ``sensors`` pass through; the inputs are not modified. The caller keeps
+    ``image_mask`` True for corrupted sensors (the paper's ``set_mask = False``, Table 1).
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> imgs = {"head": torch.zeros(2, 3, 8, 8), "tactile": torch.zeros(2, 3, 8, 8)}
+    >>> out = corrupt_sensors(imgs, torch.tensor([[True, False], [False, False]]), ["head", "tactile"],
+    ...                       evaluation_erasure, g)
+    >>> [bool((out["head"][b] != 0).any()) for b in range(2)], bool((out["tactile"] != 0).any())
+    ([True, False], False)
+    """
+    if corrupt.shape[1] != len(sensors):
+        raise ValueError(f"corrupt has {corrupt.shape[1]} columns for {len(sensors)} sensors {tuple(sensors)}")
+    out = dict(images)
+    for i, name in enumerate(sensors):
+        rows = corrupt[:, i].nonzero().squeeze(1)
+        if rows.numel():
+            out[name] = images[name].index_copy(0, rows, operator(images[name][rows], generator))
+    return out

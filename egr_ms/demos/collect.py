@@ -1,0 +1,286 @@
+"""Collect scripted demonstrations with every sensor rendered, one crash-safe file pair per episode.
+
+Usage:
+    python -m egr_ms.collect [--task ID|all] [--episodes 20] [--seed 0] [--out demos/train] [--num-workers 1]
+    python -m egr_ms.collect curate --data demos/eval [--out egr_ms/benchmark]
+
+Per task, seeds ``seed, seed+1, ...`` are tried in order until ``--episodes`` of them succeeded: a failed expert
+episode is not kept, but its seed is remembered in ``failed.json`` so a re-run neither retries nor forgets it.
+Re-running continues where the last run stopped (finished episodes are skipped; a killed run leaves only
+temporaries, which are removed). ``--num-workers`` runs episodes in parallel CPU processes (one scene each).
+The file format is ``egr_ms.demos.trajectory``'s.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import os
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from egr_ms.demos import trajectory as tj
+from egr_ms.fileio import remove_stale_temporaries, write_json
+
+OBS_MODE = "rgb+segmentation"
+CONTROL_MODE = "pd_ee_delta_pos"
+FRAME_INFO = ("evidence", "gate", "focal_area", "inter_area", "segment")  # per-frame info keys kept (+ contact)
+
+
+def _numpy_tree(tree: dict) -> dict:
+    """A nested dict of batched (1, ...) tensors as a nested dict of unbatched numpy arrays."""
+    return {k: _numpy_tree(v) if isinstance(v, dict) else v[0].cpu().numpy() for k, v in tree.items()}
+
+
+def _stack_frames(frames: list[dict]) -> dict:
+    """A list of nested per-frame dicts as one nested dict of (T, ...) arrays."""
+    return {k: _stack_frames([f[k] for f in frames]) if isinstance(v, dict) else np.stack([f[k] for f in frames])
+            for k, v in frames[0].items()}
+
+
+class EpisodeRecorder:
+    """Accumulates one episode's frames (observation, state, evidence) and actions in ManiSkill's layout."""
+
+    def __init__(self, env):
+        self.env, self.obs, self.states, self.info, self.steps = env, [], [], [], []
+
+    def frame(self, obs: dict, info: dict) -> None:
+        sensor_data = {s: {k: v for k, v in d.items() if k in tj.IMAGE_KEYS} for s, d in obs["sensor_data"].items()}
+        self.obs.append(_numpy_tree(dict(agent=obs["agent"], extra=obs["extra"], sensor_data=sensor_data)))
+        self.states.append(_numpy_tree(self.env.get_state_dict()))
+        self.info.append({k: info[k][0].cpu().numpy() for k in FRAME_INFO} | {"contact": info["tactile_contact"][0]
+                                                                              .cpu().numpy()})
+
+    def step(self, action: torch.Tensor, reward, terminated, truncated, info: dict) -> None:
+        self.steps.append(dict(actions=action[0].cpu().numpy().astype(np.float32),
+                               rewards=np.float32(reward[0]), success=info["success"][0].cpu().numpy(),
+                               terminated=terminated[0].cpu().numpy(), truncated=truncated[0].cpu().numpy()))
+
+    def arrays(self) -> dict:
+        return dict(obs=_stack_frames(self.obs), env_states=_stack_frames(self.states), **_stack_frames(self.steps),
+                    **_stack_frames(self.info))
+
+    def segments(self) -> list[dict]:
+        """Segment annotations from the per-frame segment index (see ``trajectory``'s docstring)."""
+        from egr_ms.envs.task_base import ARMS
+
+        env, seg = self.env, np.array([f["segment"] for f in self.info])
+        out = []
+        for k, s in enumerate(env.SEGMENTS):
+            frames = np.flatnonzero(seg == k)
+            arm = int(env.segment_arm(k)[0])
+            out.append(dict(index=k, name=s.name, skill=s.skill, start=int(frames[0]), end=int(frames[-1]) + 1,
+                            focal_ids=[int(i) for i in env._focal_ids[k, 0] if i >= 0],
+                            interaction_ids=[int(i) for i in env._inter_ids[k, 0] if i >= 0],
+                            focal=list(s.focal), interaction=list(s.interaction),
+                            arm=ARMS[arm] if arm >= 0 else None, relevant_dims=s.relevant_dims, touch=s.touch,
+                            budget=s.budget))
+        return out
+
+
+def env_info(task_id: str) -> dict:
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    return dict(env_id=task_id, max_episode_steps=REGISTERED_ENVS[task_id].max_episode_steps,
+                env_kwargs=dict(obs_mode=OBS_MODE, control_mode=CONTROL_MODE, sim_backend="physx_cpu"))
+
+
+def record_episode(env, task_id: str, seed: int, task_dir: Path) -> dict:
+    """Run the task's expert for one seed with every sensor rendered; write the episode if it succeeded.
+
+    Returns ``success``, ``frames`` (observations written, 0 on failure) and ``seconds``.
+    """
+    from egr_ms.demos.experts import expert_class
+
+    t0 = time.perf_counter()
+    u = env.unwrapped
+    expert = expert_class(task_id)(u)
+    rec = EpisodeRecorder(u)
+    obs, info = u.reset(seed=seed)
+    expert.reset()
+    rec.frame(obs, info)
+    horizon = env_info(task_id)["max_episode_steps"]
+    while len(rec.steps) < horizon and not bool(info["success"][0]):
+        action = expert.act()
+        obs, reward, terminated, truncated, info = u.step(action)
+        rec.step(action, reward, terminated, truncated, info)
+        rec.frame(obs, info)
+    success = bool(info["success"][0])
+    if success:
+        meta = dict(control_mode=CONTROL_MODE, elapsed_steps=len(rec.steps), success=True,
+                    instruction=u.instructions[0], segments=rec.segments())
+        tj.write_episode(task_dir, seed, rec.arrays(), meta, env_info(task_id))
+    return dict(success=success, frames=len(rec.obs) if success else 0, seconds=time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------------------------------------- workers
+_ENVS: dict = {}  # per process: task id -> env (built on first use; a worker keeps its scenes between episodes)
+
+
+def _worker_init() -> None:
+    import logging
+
+    import egr_ms.envs  # noqa: F401  (registers the envs in this process)
+
+    torch.set_num_threads(1)  # one simulator per core; torch threads would oversubscribe
+    logging.getLogger("mani_skill").setLevel(logging.ERROR)
+
+
+def _run_job(job: tuple[str, int, str]) -> tuple[str, int, dict]:
+    import gymnasium as gym
+
+    task_id, seed, out = job
+    if task_id not in _ENVS:
+        _ENVS[task_id] = gym.make(task_id, obs_mode=OBS_MODE, control_mode=CONTROL_MODE)
+    return task_id, seed, record_episode(_ENVS[task_id], task_id, seed, Path(out) / task_id)
+
+
+# ---------------------------------------------------------------------------------------------------- driver
+@dataclass
+class TaskProgress:
+    """What is on disk for one task: kept episode seeds and failed seeds."""
+
+    task_id: str
+    task_dir: Path
+    kept: list[int]
+    failed: list[int]
+
+    @classmethod
+    def scan(cls, out: Path, task_id: str) -> TaskProgress:
+        task_dir = out / task_id
+        task_dir.mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(task_dir)
+        kept = tj.list_episodes(task_dir)
+        for seed in kept:  # a foreign or corrupt file stops the run here, before anything is added to the folder
+            meta = tj.read_meta(tj.episode_paths(task_dir, seed)[1])
+            if meta["env_info"]["env_id"] != task_id:
+                raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json is an episode of "
+                                         f"{meta['env_info']['env_id']}, not {task_id}")
+        failed_path = task_dir / "failed.json"
+        failed = json.loads(failed_path.read_text())["seeds"] if failed_path.exists() else []
+        return cls(task_id, task_dir, kept, sorted(set(failed) - set(kept)))
+
+    def next_seeds(self, first: int, wanted: int, max_attempts: int) -> list[int]:
+        """The next untried seeds that could bring the kept count to ``wanted`` (within ``max_attempts``)."""
+        tried = set(self.kept) | set(self.failed)
+        need = wanted - sum(1 for s in self.kept if first <= s)
+        seeds, s = [], first
+        while len(seeds) < need and s < first + max_attempts:
+            if s not in tried:
+                seeds.append(s)
+            s += 1
+        return seeds
+
+    def record(self, seed: int, success: bool) -> None:
+        if success:
+            self.kept.append(seed)
+        else:
+            self.failed.append(seed)
+            write_json(self.task_dir / "failed.json", dict(seeds=sorted(self.failed)))
+
+
+def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, num_workers: int = 1,
+            progress: bool = True) -> dict[str, dict]:
+    """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``.
+
+    Resumes what is on disk. Returns per task: ``kept`` (episodes on disk in the seed range), ``failed``,
+    ``new_frames``, ``seconds`` (of the episodes run now) and ``frames_per_s``.
+    """
+    from tqdm import tqdm
+
+    out = Path(out)
+    max_attempts = 2 * episodes + 10  # a broken expert must not loop forever over seeds
+    progress_by_task = {t: TaskProgress.scan(out, t) for t in tasks}
+    stats = {t: dict(new_frames=0, seconds=0.0, new_failed=0) for t in tasks}
+    pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init) if num_workers > 1 else None
+    if pool is None:
+        _worker_init()
+    t_start = time.perf_counter()
+    try:
+        total = sum(max(0, episodes - sum(1 for s in p.kept if s >= seed)) for p in progress_by_task.values())
+        bar = tqdm(total=total, desc="collect", unit="ep", disable=not progress)
+        while True:
+            jobs = [(t, s, str(out)) for t, p in progress_by_task.items()
+                    for s in p.next_seeds(seed, episodes, max_attempts)]
+            if not jobs:
+                break
+            results = pool.imap_unordered(_run_job, jobs) if pool else map(_run_job, jobs)
+            for task_id, s, r in results:
+                progress_by_task[task_id].record(s, r["success"])
+                st = stats[task_id]
+                st["new_frames"] += r["frames"]
+                st["seconds"] += r["seconds"]
+                st["new_failed"] += not r["success"]
+                bar.update(int(r["success"]))
+                bar.set_postfix_str(f"{task_id} seed {s}: {'ok' if r['success'] else 'FAILED'}")
+        bar.close()
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    wall = time.perf_counter() - t_start
+    summary = {}
+    for t, p in progress_by_task.items():
+        kept = sorted(s for s in p.kept if s >= seed)
+        frames = sum(_episode_frames(p.task_dir, s) for s in kept)
+        summary[t] = dict(kept=len(kept), failed=len([s for s in p.failed if s >= seed]), frames=frames,
+                          new_frames=stats[t]["new_frames"], seconds=stats[t]["seconds"])
+    summary["_wall_seconds"] = wall
+    return summary
+
+
+def _episode_frames(task_dir: Path, seed: int) -> int:
+    return int(tj.read_meta(tj.episode_paths(task_dir, seed)[1])["episodes"][0]["elapsed_steps"]) + 1
+
+
+def print_summary(summary: dict) -> None:
+    wall = summary["_wall_seconds"]
+    rows = {k: v for k, v in summary.items() if not k.startswith("_")}
+    print(f"{'task':<22} {'episodes':>8} {'failed':>6} {'frames':>7} {'new':>6} {'success':>8}")
+    for t, r in rows.items():
+        tried = r["kept"] + r["failed"]
+        print(f"{t:<22} {r['kept']:>8} {r['failed']:>6} {r['frames']:>7} {r['new_frames']:>6} "
+              f"{r['kept'] / max(tried, 1):>8.0%}")
+    new = sum(r["new_frames"] for r in rows.values())
+    print(f"{'total':<22} {sum(r['kept'] for r in rows.values()):>8} {sum(r['failed'] for r in rows.values()):>6} "
+          f"{sum(r['frames'] for r in rows.values()):>7} {new:>6}   {new / max(wall, 1e-9):.1f} new frames/s "
+          f"over {wall:.0f} s wall")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import argparse
+
+    import egr_ms.envs
+
+    if argv is None:
+        import sys
+
+        argv = sys.argv[1:]
+    if argv[:1] == ["curate"]:
+        from egr_ms.demos.curate import main as curate_main
+
+        return curate_main(argv[1:])
+    parser = argparse.ArgumentParser(prog="python -m egr_ms.collect", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--task", default="all", help="a task id or 'all'")
+    parser.add_argument("--episodes", type=int, default=20, help="successful episodes wanted per task")
+    parser.add_argument("--seed", type=int, default=0, help="first seed (training demos 0.., evaluation 100000..)")
+    parser.add_argument("--out", default="demos/train")
+    parser.add_argument("--num-workers", type=int, default=1, help="parallel CPU processes")
+    args = parser.parse_args(argv)
+    try:
+        tasks = list(egr_ms.envs.TASK_IDS) if args.task == "all" else [egr_ms.envs.check_task_id(args.task)]
+    except ValueError as e:
+        parser.error(str(e))
+    if args.episodes < 1 or args.num_workers < 1:
+        parser.error("--episodes and --num-workers must be at least 1")
+    try:
+        summary = collect(tasks, args.episodes, args.seed, args.out, args.num_workers)
+    except tj.TrajectoryError as e:
+        parser.exit(2, f"error: {e}\n")
+    print_summary(summary)
+    return summary

@@ -1,0 +1,212 @@
+"""Curate evaluation demonstrations into the benchmark of skill segments (paper appendix B).
+
+Usage:
+    python -m egr_ms.collect curate --data demos/eval [--out egr_ms/benchmark]
+
+Every segment of every episode under ``--data`` is a candidate. Per segment and sensor, ``useless_sensors``
+applies Table 4's thresholds: a sensor is useless when at least ``frac_threshold`` (75%) of the segment's frames
+have ``E < useless_threshold`` (0.01), useful otherwise (the paper labels cameras; the pad gets the same rule).
+Filters, exactly as appendix B defines them:
+
+1. the global gate ``G_t = 1`` on at least ``g_threshold`` (80%) of the segment's frames;
+2. the head camera is useful;
+3. MAN: exactly one wrist camera is useless; NAV: at least one wrist camera is useless.
+
+Touch tasks (the counterparts of the paper's vision-tactile platform: BoardCrack, RodCode) have their own row.
+The paper curates only its vision benchmark, so their two stages are ours, the touch analogues of Filters 1-3:
+
+T1. the pad touches the segment's task objects (focal or interaction) on at least ``g_threshold`` of the frames
+    (the paper's gate asks that a sensor observe the task on a typical frame; the pad's phi_task evidence is only
+    high on the feature itself, at a slide's end, so the gate cannot measure that for touch);
+T2. every camera is useless by the paper's rule, so the pad is the one useful sensor (what SingleUseful needs).
+
+The regimes and the sensors each one corrupts are fixed here, per segment (``regime_sensors``), so evaluation
+only reads them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from egr_ms import layout
+
+WRISTS = ("left_wrist", "right_wrist")
+REGIMES = ("Clean", "NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
+KIND_REGIMES = {  # which regimes apply to which kind of segment (paper Sec. 4.2; touch: the tactile platform's)
+    "NAV": ("Clean", "SingleUseful"),
+    "MAN": ("Clean", "NoUseless", "UsefulOnly"),
+    "touch": ("Clean", "SingleUseful", "RealDistractor"),
+}
+
+
+@dataclass(frozen=True)
+class CurationConfig:
+    """Appendix B, Table 4."""
+
+    useless_threshold: float = 0.01  # per frame and sensor: E below this does not see the focal object
+    frac_threshold: float = 0.75  # fraction of such frames that makes a sensor useless on the segment
+    g_threshold: float = 0.80  # Filter 1: minimum fraction of frames with G_t = 1
+
+
+DEFAULT = CurationConfig()
+
+
+def useless_sensors(E: np.ndarray, cfg: CurationConfig = DEFAULT) -> np.ndarray:
+    """(M,) bool: sensor m is useless on a segment whose per-frame evidence is ``E`` (T, M).
+
+    >>> E = np.array([[0.5, 0.0], [0.6, 0.0], [0.4, 0.02], [0.0, 0.0]])
+    >>> useless_sensors(E).tolist()  # sensor 0 sees the object on 3 of 4 frames; sensor 1 on 1 of 4
+    [False, True]
+    """
+    return (np.asarray(E) < cfg.useless_threshold).mean(0) >= cfg.frac_threshold
+
+
+def filter1(G: np.ndarray, cfg: CurationConfig = DEFAULT) -> bool:
+    """Filter 1: the global gate is open on at least ``g_threshold`` of the frames.
+
+    >>> filter1(np.array([1, 1, 1, 1, 0], bool)), filter1(np.array([1, 1, 1, 0, 0], bool))
+    (True, False)
+    """
+    return bool(np.asarray(G, dtype=float).mean() >= cfg.g_threshold)
+
+
+def filter2(useless: np.ndarray) -> bool:
+    """Filter 2: the head camera is useful. ``useless`` is (M,) over ``layout.SENSORS``."""
+    return not bool(useless[layout.SENSORS.index("head")])
+
+
+def filter3(skill: str, useless: np.ndarray) -> bool:
+    """Filter 3: MAN keeps exactly one useless wrist; NAV at least one.
+
+    >>> u = np.array([False, True, False, True])  # head useful, left wrist useless, right wrist useful
+    >>> filter3("MAN", u), filter3("NAV", u), filter3("MAN", np.array([False, True, True, True]))
+    (True, True, False)
+    """
+    n = sum(bool(useless[layout.SENSORS.index(w)]) for w in WRISTS)
+    return n == 1 if skill == "MAN" else n >= 1
+
+
+def touch_filter1(pad_on_task: np.ndarray, cfg: CurationConfig = DEFAULT) -> bool:
+    """T1: the pad touches a task object on at least ``g_threshold`` of the frames (``pad_on_task`` (T,) bool)."""
+    return bool(np.asarray(pad_on_task, dtype=float).mean() >= cfg.g_threshold)
+
+
+def touch_filter2(useless: np.ndarray) -> bool:
+    """T2: every camera is useless, so the pad is the one sensor that can carry the task.
+
+    >>> touch_filter2(np.array([True, True, True, True])), touch_filter2(np.array([False, True, True, True]))
+    (True, False)
+    """
+    return all(bool(useless[layout.SENSORS.index(c)]) for c in layout.CAMERAS)
+
+
+def regime_sensors(kind: str, useless: np.ndarray, mean_evidence: np.ndarray) -> dict[str, list[str]]:
+    """The sensors each applicable regime corrupts on a segment of ``kind`` (NAV, MAN, touch).
+
+    NoUseless: the useless sensors. UsefulOnly: every sensor but one useful one, the one with the highest mean
+    evidence on the segment (the paper keeps "the single useful one"; with two useful sensors we keep the more
+    informative). SingleUseful: every sensor but the only useful one (the head for NAV, the pad for touch).
+    RealDistractor corrupts nothing synthetically (distractor actors are placed in the scene instead).
+
+    >>> u = np.array([False, True, False, True]); e = np.array([0.1, 0.0, 1.0, 0.0])
+    >>> regime_sensors("MAN", u, e)
+    {'Clean': [], 'NoUseless': ['left_wrist', 'tactile'], 'UsefulOnly': ['head', 'left_wrist', 'tactile']}
+    """
+    sensors = list(layout.SENSORS)
+    useful = [s for s, x in zip(sensors, useless, strict=True) if not x]
+    keep = {"NAV": "head", "touch": layout.TACTILE}.get(kind)
+    if kind == "MAN":
+        keep = max(useful, key=lambda s: mean_evidence[sensors.index(s)]) if useful else None
+    out = {}
+    for regime in KIND_REGIMES[kind]:
+        if regime == "NoUseless":
+            out[regime] = [s for s in sensors if s not in useful]
+        elif regime in ("UsefulOnly", "SingleUseful"):
+            out[regime] = [s for s in sensors if s != keep]
+        else:
+            out[regime] = []
+    return out
+
+
+def classify(kind: str, E: np.ndarray, G: np.ndarray, pad_on_task: np.ndarray | None = None,
+             cfg: CurationConfig = DEFAULT) -> tuple[int, np.ndarray]:
+    """How many filters a segment passes in order (0..3; touch: 0..2, T1 and T2) and its (M,) useless flags.
+    A segment is kept when it passes them all (3, or 2 for touch). Touch segments need ``pad_on_task`` (T,):
+    they pass T1 on contact, and their pad is then labelled useful (its phi_task evidence is high only on the
+    feature, so the 75% rule would call it useless on every slide).
+
+    >>> E = np.zeros((10, 4)); G = np.zeros(10, bool)
+    >>> classify("touch", E, G, pad_on_task=np.ones(10, bool))[0], classify("NAV", E, G)[0]
+    (2, 0)
+    """
+    useless = useless_sensors(E, cfg)
+    if kind == "touch":
+        if pad_on_task is None:
+            raise ValueError("touch segments need pad_on_task (per-frame contact with the task objects)")
+        if not touch_filter1(pad_on_task, cfg):
+            return 0, useless
+        useless[layout.SENSORS.index(layout.TACTILE)] = False
+        return 1 + int(touch_filter2(useless)), useless
+    if not filter1(G, cfg):
+        return 0, useless
+    if not filter2(useless):
+        return 1, useless
+    return 2 + int(filter3(kind, useless)), useless
+
+
+def is_kept(kind: str, passed: int) -> bool:
+    return passed == (2 if kind == "touch" else 3)
+
+
+def funnel(rows: list[tuple[str, int]]) -> dict[str, list[int]]:
+    """Counts per stage from (kind, filters passed) pairs: ``{"All"|"NAV"|"MAN": [input, F1, F2, F3],
+    "touch": [input, T1, T2]}`` (All counts NAV + MAN, as the paper's table).
+
+    >>> funnel([("NAV", 3), ("MAN", 1), ("MAN", 3), ("touch", 2), ("touch", 0)])
+    {'All': [3, 3, 2, 2], 'NAV': [1, 1, 1, 1], 'MAN': [2, 2, 1, 1], 'touch': [2, 1, 1]}
+    """
+    out = {"All": [0] * 4, "NAV": [0] * 4, "MAN": [0] * 4, "touch": [0] * 3}
+    for kind, passed in rows:
+        for stage in range(len(out[kind])):
+            if passed >= stage:
+                out[kind][stage] += 1
+                if kind != "touch":
+                    out["All"][stage] += 1
+    return out
+
+
+def funnel_markdown(counts: dict[str, list[int]], tasks: int) -> str:
+    """The funnel in the paper's layout (appendix B, Table 3), the touch tasks in their own row."""
+    stages = [f"Input ({tasks} vision tasks)", "After Filter 1 (segment-level global-gate pass)",
+              "After Filter 2 (head-camera useful)", "After Filter 3 (wrist-camera ablation criterion)"]
+    lines = ["| Stage | All | NAV | MAN |", "| --- | ---: | ---: | ---: |"]
+    lines += [f"| {s} | {counts['All'][i]} | {counts['NAV'][i]} | {counts['MAN'][i]} |" for i, s in enumerate(stages)]
+    t = counts["touch"]
+    lines += ["", "| Touch tasks (MAN) | Input | After T1 (pad on the task objects) | After T2 (no camera useful) |",
+              "| --- | ---: | ---: | ---: |", f"| touch segments | {t[0]} | {t[1]} | {t[2]} |"]
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    import argparse
+
+    from egr_ms.demos import benchmark
+    from egr_ms.demos import trajectory as tj
+
+    parser = argparse.ArgumentParser(prog="python -m egr_ms.collect curate", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", default="demos/eval", help="collected evaluation demonstrations")
+    parser.add_argument("--out", default=str(benchmark.PACKAGE_DIR), help="benchmark folder to (re)write")
+    args = parser.parse_args(argv)
+    try:
+        bench = benchmark.build(Path(args.data), Path(args.out))
+    except (tj.TrajectoryError, ValueError) as e:
+        parser.exit(2, f"error: {e}\n")
+    print(funnel_markdown(bench["funnel"], bench["vision_tasks"]))
+    segs = bench["segments"]
+    print(f"\nkept {len(segs)} segments ({', '.join(f'{k} {sum(s.kind == k for s in segs)}' for k in KIND_REGIMES)})"
+          f" from {bench['episodes']} episodes -> {args.out}")
+    return bench

@@ -1,0 +1,159 @@
+"""PyTorch ``Dataset`` over collected demonstrations: one training sample per control step.
+
+A sample at frame t of an episode (LeRobot's conventions for chunks):
+
+- ``images``: ``{sensor: uint8 (H, W, 3)}`` for the sensors asked for (never segmentation: it only makes evidence);
+- ``state`` (S,) float32: ``state_vector`` of the proprio at t;
+- ``actions`` (horizon, 12): the chunk t .. t+horizon-1; past the episode's end it repeats the last action and
+  ``action_mask`` (horizon,) is False there (the loss ignores those steps);
+- ``evidence`` (M,) and ``gate`` (): E_t and G_t of the frame; ``skill``: 0 NAV, 1 MAN (``SKILL_INDEX``);
+- ``segment`` (index in the task), ``instruction``, ``task``, ``seed``, ``frame``.
+
+The small per-frame arrays (actions, proprio, evidence, segment index) are read once when the dataset is built;
+images are read per sample from their per-frame HDF5 chunks, so a dataset never holds the pictures in memory.
+HDF5 files are opened lazily in each process (DataLoader workers each get their own handles).
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from egr_ms import layout
+from egr_ms.demos import trajectory as tj
+
+SKILL_INDEX = {"NAV": 0, "MAN": 1}
+STATE_DIM = 36
+
+
+def state_vector(agent: dict) -> torch.Tensor:
+    """(..., 36) proprio state from ``obs["agent"]`` (numpy or torch, batched or not).
+
+    Joint positions without the base's virtual x / y / yaw joints (17), gripper widths (2), both tool-centre
+    poses in the base frame (14) and the base velocity in the base frame (3). The base's world pose is left out on
+    purpose: it is odometry a real robot does not have, and it would let a policy find work places without looking.
+    """
+    g = {k: torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v, dtype=torch.float32)
+         for k, v in agent.items() if not isinstance(v, dict)}
+    yaw = g["base_pose"][..., 2]
+    c, s = torch.cos(yaw), torch.sin(yaw)
+    vx, vy, w = g["qvel"][..., 0], g["qvel"][..., 1], g["qvel"][..., 2]
+    v_base = torch.stack([c * vx + s * vy, -s * vx + c * vy, w], -1)
+    out = torch.cat([g["qpos"][..., 3:], g["gripper_width"], g["left_tcp_pose"], g["right_tcp_pose"], v_base], -1)
+    assert out.shape[-1] == STATE_DIM, f"state has {out.shape[-1]} dims, expected {STATE_DIM}: agent obs changed?"
+    return out
+
+
+@dataclass
+class Episode:
+    """Index entry of one episode: where it is and its small per-frame arrays."""
+
+    task: str
+    seed: int
+    h5_path: Path
+    instruction: str
+    segments: list[dict]
+    actions: np.ndarray  # (T, 12)
+    state: np.ndarray  # (T+1, S)
+    evidence: np.ndarray  # (T+1, M)
+    gate: np.ndarray  # (T+1,)
+    segment: np.ndarray  # (T+1,)
+
+    @property
+    def steps(self) -> int:
+        return len(self.actions)
+
+
+def find_episodes(root: str | os.PathLike, tasks: list[str] | None = None,
+                  seeds: range | set[int] | None = None) -> list[tuple[str, int, Path]]:
+    """(task, seed, json path) of every finished episode under ``root``, filtered by task and seed."""
+    from egr_ms.envs import check_task_id
+
+    root = Path(root)
+    if not root.is_dir():
+        raise tj.TrajectoryError(f"no demonstration folder {root}; collect one with `python -m egr_ms.collect`")
+    for t in tasks or []:
+        check_task_id(t)
+    out = []
+    for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+        if tasks is not None and task_dir.name not in tasks:
+            continue
+        out += [(task_dir.name, s, tj.episode_paths(task_dir, s)[1]) for s in tj.list_episodes(task_dir)
+                if seeds is None or s in seeds]
+    if not out:
+        raise tj.TrajectoryError(f"no episodes under {root} for tasks {tasks or 'all'}"
+                                 f"{'' if seeds is None else f' and seeds {seeds}'}")
+    return out
+
+
+def load_episode(task: str, seed: int, json_path: Path) -> Episode:
+    """Read an episode's metadata and small per-frame arrays (not its images)."""
+    meta = tj.read_meta(json_path)
+    if meta["env_info"]["env_id"] != task:
+        raise tj.TrajectoryError(f"{json_path} is an episode of {meta['env_info']['env_id']}, found under {task}/")
+    ep = meta["episodes"][0]
+    g = tj.open_h5(json_path.with_suffix(".h5"), seed)
+    try:
+        agent = tj.read_tree(g["obs/agent"])
+        return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
+                       segments=ep["segments"], actions=g["actions"][:], state=state_vector(agent).numpy(),
+                       evidence=g["evidence"][:], gate=g["gate"][:], segment=g["segment"][:])
+    except KeyError as e:
+        raise tj.TrajectoryError(f"{json_path.with_suffix('.h5')} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
+    finally:
+        g.file.close()
+
+
+class DemoDataset(torch.utils.data.Dataset):
+    """Training samples from the episodes under ``root`` (optionally only some tasks / seeds)."""
+
+    def __init__(self, root: str | os.PathLike, horizon: int = 16, tasks: list[str] | None = None,
+                 seeds: range | set[int] | None = None, sensors: tuple[str, ...] = layout.SENSORS):
+        unknown = [s for s in sensors if s not in layout.SENSORS]
+        if unknown:
+            raise ValueError(f"unknown sensors {unknown}; choose from {', '.join(layout.SENSORS)}")
+        if horizon < 1:
+            raise ValueError(f"horizon must be at least 1, got {horizon}")
+        self.horizon, self.sensors = horizon, tuple(sensors)
+        self.episodes = [load_episode(*e) for e in find_episodes(root, tasks, seeds)]
+        self.index = np.array([(i, t) for i, ep in enumerate(self.episodes) for t in range(ep.steps)], dtype=np.int64)
+        self._files: dict[int, object] = {}  # episode index -> open h5 group (per process)
+
+    def __len__(self) -> int:
+        return len(self.index)
+
+    def _group(self, i: int):
+        if i not in self._files:
+            ep = self.episodes[i]
+            self._files[i] = tj.open_h5(ep.h5_path, ep.seed)
+        return self._files[i]
+
+    def __getitem__(self, k: int) -> dict:
+        i, t = (int(x) for x in self.index[k])
+        ep, g = self.episodes[i], self._group(i)
+        idx = np.minimum(np.arange(t, t + self.horizon), ep.steps - 1)
+        seg = int(ep.segment[t])
+        return dict(images={s: torch.from_numpy(g[f"obs/sensor_data/{s}/rgb"][t]) for s in self.sensors},
+                    state=torch.from_numpy(ep.state[t]), actions=torch.from_numpy(ep.actions[idx]),
+                    action_mask=torch.from_numpy(np.arange(t, t + self.horizon) < ep.steps),
+                    evidence=torch.from_numpy(ep.evidence[t, [layout.SENSORS.index(s) for s in self.sensors]]),
+                    gate=torch.tensor(bool(ep.gate[t])), skill=SKILL_INDEX[ep.segments[seg]["skill"]],
+                    segment=seg, instruction=ep.instruction, task=ep.task, seed=ep.seed, frame=t)
+
+    def all_actions(self) -> np.ndarray:
+        """(N, 12) every action of the dataset (for fitting normalisation)."""
+        return np.concatenate([ep.actions for ep in self.episodes])
+
+    def all_states(self) -> np.ndarray:
+        """(N, S) the state at every frame that has an action."""
+        return np.concatenate([ep.state[:-1] for ep in self.episodes])
+
+    def instructions(self) -> list[str]:
+        return sorted({ep.instruction for ep in self.episodes})
+
+    def __getstate__(self):  # h5py handles do not pickle: workers reopen their own
+        return {**self.__dict__, "_files": {}}

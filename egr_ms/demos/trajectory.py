@@ -1,0 +1,127 @@
+"""The demonstration file format: ManiSkill's trajectory layout, one episode per file pair, plus EGR's annotations.
+
+A collection folder holds one sub-folder per task; each kept episode is a pair ``traj_<seed>.h5`` +
+``traj_<seed>.json`` readable by ManiSkill's own tools (``mani_skill.trajectory.replay_trajectory`` treats it
+as a trajectory file with one episode, ``episode_id`` = the seed). One episode per file is what makes collection
+crash-safe: each pair is written to temporaries and renamed into place (the ``.json`` last), so a finished episode
+is exactly a pair whose ``.json`` exists, and a killed run leaves nothing half-written. Schema version
+``SCHEMA_VERSION``; the README's "Demonstration files" section documents every field.
+
+HDF5 group ``traj_<seed>`` (T = control steps, frames 0..T are the observations before each action and after
+the last one):
+
+- ``obs/agent/*`` (T+1, ...) proprio, ``obs/extra/*`` (T+1,) tactile contact flags,
+  ``obs/sensor_data/<sensor>/{rgb,segmentation}`` (T+1, H, W, C): images, gzip, one chunk per frame;
+- ``actions`` (T, 12), ``rewards``, ``success``, ``terminated``, ``truncated`` (T,) as ManiSkill writes them;
+- ``env_states/...`` (T+1, ...): the full snapshot of every frame (actors, articulations, controller targets and
+  the task's bookkeeping under ``task/``), restorable with ``env.set_state_dict``;
+- EGR extension, per frame (T+1, ...): ``evidence`` (M = 4, over ``layout.SENSORS``), ``gate``, ``focal_area``
+  and ``inter_area`` (3 cameras, raw pixel fractions), ``contact`` (tactile contact with anything), ``segment``
+  (index of the segment the frame belongs to; ``len(segments)`` after the last one is done).
+
+The ``.json`` (ManiSkill's ``env_info`` + ``episodes`` list) adds ``egr_schema`` and, per episode,
+``instruction`` and ``segments``: name, skill, start and end frame (the segment's actions are start..end-1 and
+frame ``end`` is where it is done), focal / interaction segmentation ids, active arm, relevant action dims,
+tactile regime and horizon budget.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+SCHEMA = "egr-ms-trajectory"
+SCHEMA_VERSION = 1
+IMAGE_KEYS = ("rgb", "segmentation")  # obs/sensor_data fields kept (camera parameters are not: see the README)
+
+
+class TrajectoryError(ValueError):
+    """A trajectory file is missing, corrupt, foreign (not written by egr-ms) or from another schema version."""
+
+
+def episode_paths(task_dir: str | os.PathLike, seed: int) -> tuple[Path, Path]:
+    """The (``.h5``, ``.json``) pair of one episode."""
+    stem = Path(task_dir) / f"traj_{seed}"
+    return stem.with_suffix(".h5"), stem.with_suffix(".json")
+
+
+def _write_tree(group: h5py.Group, tree: dict, images: bool = False) -> None:
+    """Write a nested dict of arrays; image arrays (4-d) get gzip with one chunk per frame (random access)."""
+    for key, value in tree.items():
+        if isinstance(value, dict):
+            _write_tree(group.create_group(key), value, images)
+            continue
+        value = np.asarray(value)
+        if value.dtype == np.bool_:
+            group.create_dataset(key, data=value)
+        elif value.ndim == 4:
+            group.create_dataset(key, data=value, chunks=(1, *value.shape[1:]), compression="gzip",
+                                 compression_opts=4)
+        else:
+            group.create_dataset(key, data=value)
+
+
+def read_tree(group: h5py.Group, index=()) -> dict:
+    """Read a nested group back as a dict of numpy arrays, each indexed by ``index`` (default: all of it)."""
+    return {k: read_tree(v, index) if isinstance(v, h5py.Group) else v[index] for k, v in group.items()}
+
+
+def write_episode(task_dir: str | os.PathLike, seed: int, arrays: dict, meta: dict, env_info: dict) -> Path:
+    """Write one episode atomically: ``arrays`` is the ``traj_<seed>`` group's content (nested dict of arrays),
+    ``meta`` its entry in the JSON's ``episodes`` list, ``env_info`` ManiSkill's env_info. Returns the ``.json``."""
+    from egr_ms.fileio import atomic_path, write_json
+
+    h5_path, json_path = episode_paths(task_dir, seed)
+    with atomic_path(h5_path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            _write_tree(f.create_group(f"traj_{seed}"), arrays)
+    episode = dict(episode_id=seed, episode_seed=seed, reset_kwargs=dict(seed=seed), **meta)
+    return write_json(json_path, dict(egr_schema=dict(name=SCHEMA, version=SCHEMA_VERSION), env_info=env_info,
+                                      episodes=[episode]))
+
+
+def read_meta(json_path: str | os.PathLike) -> dict:
+    """The episode JSON, checked: a clear ``TrajectoryError`` when it is missing, corrupt, foreign or another
+    version, or when its ``.h5`` is missing."""
+    json_path = Path(json_path)
+    try:
+        meta = json.loads(json_path.read_text())
+    except FileNotFoundError as e:
+        raise TrajectoryError(f"missing trajectory metadata {json_path}") from e
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise TrajectoryError(f"corrupt trajectory metadata {json_path} ({e}); delete it to re-collect") from e
+    schema = meta.get("egr_schema") if isinstance(meta, dict) else None
+    if not isinstance(schema, dict) or schema.get("name") != SCHEMA:
+        raise TrajectoryError(f"{json_path} is not an egr-ms trajectory (no egr_schema {SCHEMA!r}); it may come from "
+                              "ManiSkill's RecordEpisode, which lacks the evidence and segment annotations")
+    if schema.get("version") != SCHEMA_VERSION:
+        raise TrajectoryError(f"{json_path} has schema version {schema.get('version')}, this egr-ms reads version "
+                              f"{SCHEMA_VERSION}; re-collect it with `python -m egr_ms.collect`")
+    if len(meta.get("episodes", [])) != 1:
+        raise TrajectoryError(f"{json_path}: expected exactly one episode, found {len(meta.get('episodes', []))}")
+    if not json_path.with_suffix(".h5").exists():
+        raise TrajectoryError(f"{json_path.with_suffix('.h5')} is missing (its metadata {json_path.name} exists)")
+    return meta
+
+
+def open_h5(h5_path: str | os.PathLike, seed: int) -> h5py.Group:
+    """Open an episode's ``traj_<seed>`` group read-only, with a clear error for a corrupt or foreign file."""
+    try:
+        f = h5py.File(h5_path, "r")
+    except OSError as e:
+        raise TrajectoryError(f"corrupt or unreadable HDF5 file {h5_path} ({e}); delete it and its .json to "
+                              "re-collect") from e
+    if f"traj_{seed}" not in f:
+        f.close()
+        raise TrajectoryError(f"{h5_path} has no group traj_{seed} (found {list(f.keys())[:5]})")
+    return f[f"traj_{seed}"]
+
+
+def list_episodes(task_dir: str | os.PathLike) -> list[int]:
+    """Seeds of the finished episodes in a task folder (those whose ``.json`` exists), sorted."""
+    return sorted(int(p.stem[len("traj_"):]) for p in Path(task_dir).glob("traj_*.json")
+                  if p.stem[len("traj_"):].isdigit())

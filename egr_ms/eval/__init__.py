@@ -1,0 +1,1 @@
+"""Evaluation: Suite 1, Suite 2, statistics and the paper's tables."""

@@ -1,0 +1,260 @@
+"""The EGR training objective and its baselines (paper Sec. 3.3-3.4, appendix Tables 1-2 and D). Pure torch.
+
+    w_inv[b,m]  = max(0, (tau_low - E[b,m]) / tau_low),  w_suff[b,m] = max(0, (E[b,m] - tau_high) / (1 - tau_high))
+    L_inv  = sum_b G_b sum_m w_inv[b,m]  d(v(o_b), v(o_b with m corrupted))                  (paper Eq. 2)
+    L_suff = sum_b G_b sum_m w_suff[b,m] d(v(o_b), v(o_b with every sensor but m corrupted))  (paper Eq. 3)
+    L      = L_flow + lambda_inv L_inv + lambda_suff L_suff                                  (paper Eq. 4)
+
+with v the velocity at the clean pass's own x_t and t, and C_m = ``corruption.training_erasure``. The global gate
+G multiplies both regularisers (it "disables both regularization losses on search frames"), never L_flow.
+Importance sampling (Eq. 5, appendix D): per sample draw m* ~ w[b] / W_b with W_b = sum_m w[b,m] and estimate
+G_b W_b d(v(o_b), v(corrupted_b(m*))); when W_b = 0 the draw is uniform and the contribution is 0. Unbiased, and
+one corrupted pass per regulariser instead of |M| (``tests/test_objective.py`` checks the expectation).
+
+Choices where the paper is not explicit:
+- Scale. The paper writes sums and a squared L2 norm; d is the mean squared difference over the chunk's valid
+  steps and dims and the batch sum is a batch mean (over all B samples, gated-out ones counting 0), so L_inv
+  and L_suff have the scale of L_flow, itself a mean squared error as in openpi, for the lambdas to act on.
+- Stop-gradient. The paper does not say whether v(o_b) is detached; we detach it by default (``detach_clean``):
+  the clean prediction is the one L_flow fits to the demonstration, and the consistency terms should move the
+  corrupted predictions towards it, not pull it towards predictions from corrupted inputs (the usual
+  teacher-student reading of consistency regularisation, e.g. UDA / FixMatch).
+- ModDrop (the paper gives no rate): each (sample, sensor) is replaced by its mask token with p = 0.25, never
+  all sensors of a sample at once (one is restored at random), so the marginal rate is p - p^M / M.
+- Ablations: ``gating="uniform"`` sets every hinge weight to 1 (the global gate stays, see ``use_global_gate``),
+  which removes the evidence's choice of sensor; ``method="augment"`` applies C_m to each (sample, sensor) with
+  probability ``augment_p`` as plain augmentation of the flow loss, without consistency terms.
+
+Efficiency, none of which changes the value of the loss (tests compare against the unskipped computation):
+the clean pass's velocity is both L_flow's prediction and the consistency target; rows whose weight (gate
+included) is zero run no corrupted pass; a corrupted pass re-encodes only the sensors it corrupts and reuses the
+clean sensor tokens of the others (the backbone over the prefix re-runs, see ``policy``); corruption is drawn
+for the whole batch before rows are chosen, so skipping rows changes no random draw.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+
+import torch
+
+from egr_ms.corruption import corrupt_sensors, training_erasure
+from egr_ms.policy import FlowPolicy, flow_target, images_to_float, interpolate, masked_mse, randn, sample_time
+
+METHODS = ("vanilla", "moddrop", "egr", "augment")
+ESTIMATORS = ("is", "full")
+GATINGS = ("evidence", "uniform")
+
+
+@dataclass(frozen=True)
+class ModDropConfig:
+    p: float = 0.25  # per-(sample, sensor) replacement probability (not given in the paper: our choice)
+
+    def __post_init__(self):
+        if not 0.0 <= self.p < 1.0:
+            raise ValueError(f"ModDrop p must be in [0, 1), got {self.p}")
+
+
+@dataclass(frozen=True)
+class EGRConfig:
+    # --- EGR (appendix Table 1) ---
+    tau_low: float = 0.2  # knee below which w_inv is active
+    tau_high: float = 0.5  # knee above which w_suff is active
+    lambda_inv: float = 0.2  # weight of L_inv
+    lambda_suff: float = 0.1  # weight of L_suff (lambda_solo in the released code)
+    # --- how the terms are computed ---
+    estimator: str = "is"  # "is": one sampled sensor per sample and term (Eq. 5); "full": all sensors (Eqs. 2-3)
+    detach_clean: bool = True  # stop-gradient on the clean velocity in L_inv / L_suff (paper silent, see above)
+    # --- ablations and baselines ---
+    gating: str = "evidence"  # "evidence": hinge weights of E; "uniform": every sensor weighted 1
+    use_global_gate: bool = True  # multiply the regularisers by G (Sec. 3.2); False ignores G
+    augment_p: float = 0.25  # "augment": per-(sample, sensor) probability of C_m (our choice, = ModDrop's p)
+    moddrop: ModDropConfig = field(default_factory=ModDropConfig)
+
+    def __post_init__(self):
+        if not 0.0 < self.tau_low < self.tau_high < 1.0:
+            raise ValueError(f"need 0 < tau_low < tau_high < 1, got tau_low={self.tau_low}, tau_high={self.tau_high}")
+        if self.lambda_inv < 0 or self.lambda_suff < 0:
+            raise ValueError(f"lambdas must be >= 0, got lambda_inv={self.lambda_inv}, lambda_suff={self.lambda_suff}")
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator {self.estimator!r}; choose from {', '.join(ESTIMATORS)}")
+        if self.gating not in GATINGS:
+            raise ValueError(f"unknown gating {self.gating!r}; choose from {', '.join(GATINGS)}")
+        if not 0.0 <= self.augment_p < 1.0:
+            raise ValueError(f"augment_p must be in [0, 1), got {self.augment_p}")
+
+
+# --- pure pieces -------------------------------------------------------------------------------------------
+
+
+def hinge_weights(E: torch.Tensor, tau_low: float = 0.2, tau_high: float = 0.5) -> tuple[torch.Tensor, torch.Tensor]:
+    """Paper Eq. 1: (w_inv, w_suff), each the shape of E.
+
+    >>> w_inv, w_suff = hinge_weights(torch.tensor([0.0, 0.1, 0.2, 0.35, 0.5, 0.75, 1.0]))
+    >>> w_inv.tolist(), w_suff.tolist()
+    ([1.0, 0.5, 0.0, 0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0, 0.0, 0.5, 1.0])
+    """
+    w_inv = ((tau_low - E) / tau_low).clamp_min(0.0)
+    w_suff = ((E - tau_high) / (1.0 - tau_high)).clamp_min(0.0)
+    return w_inv, w_suff
+
+
+def regulariser_weights(evidence: torch.Tensor, gate: torch.Tensor,
+                        cfg: EGRConfig) -> tuple[torch.Tensor, torch.Tensor]:
+    """Per-(sample, sensor) weights (B, M) of L_inv and L_suff: hinge weights (or 1 for ``gating="uniform"``)
+    times the global gate G (B,)."""
+    if cfg.gating == "evidence":
+        w_inv, w_suff = hinge_weights(evidence, cfg.tau_low, cfg.tau_high)
+    else:
+        w_inv = w_suff = torch.ones_like(evidence)
+    g = gate.to(evidence.dtype)[:, None] if cfg.use_global_gate else 1.0
+    return w_inv * g, w_suff * g
+
+
+def sample_sensor(w: torch.Tensor, generator: torch.Generator | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """One sensor per sample, m* ~ w[b] / W_b (uniform where W_b = 0). w: (B, M) >= 0; returns m* (B,), W (B,)."""
+    if (w < 0).any():
+        raise ValueError("sensor weights must be >= 0")
+    W = w.sum(1)
+    probs = torch.where(W[:, None] > 0, w, torch.ones_like(w))  # multinomial normalises each row
+    if generator is not None:  # draw where the generator lives
+        probs = probs.to(generator.device)
+    return torch.multinomial(probs, 1, generator=generator).squeeze(1).to(w.device), W
+
+
+# (rows (K,), sensors (K,)) -> loss (K,) of sensor sensors[k] on sample rows[k]
+PairLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+
+
+def importance_sampled(w: torch.Tensor, pair_loss: PairLoss, generator: torch.Generator | None = None,
+                       skip_zero: bool = True) -> torch.Tensor:
+    """Per-sample IS estimate (B,) of sum_m w[b,m] loss[b,m], from one pair_loss call on (b, m*_b) pairs.
+
+    skip_zero: evaluate only rows with W_b > 0 (the others contribute 0 either way).
+    """
+    idx, W = sample_sensor(w, generator)
+    rows = (W > 0).nonzero().squeeze(1) if skip_zero else torch.arange(w.shape[0], device=w.device)
+    out = torch.zeros(w.shape[0], dtype=w.dtype, device=w.device)
+    if rows.numel() == 0:
+        return out
+    return out.index_add(0, rows, W[rows] * pair_loss(rows, idx[rows]))
+
+
+def full_sum(w: torch.Tensor, pair_loss: PairLoss, skip_zero: bool = True) -> torch.Tensor:
+    """Per-sample exact sum (B,) of w[b,m] loss[b,m], from one pair_loss call on every (b, m) with w > 0."""
+    rows, sensors = (w > 0 if skip_zero else torch.ones_like(w, dtype=torch.bool)).nonzero(as_tuple=True)
+    out = torch.zeros(w.shape[0], dtype=w.dtype, device=w.device)
+    if rows.numel() == 0:
+        return out
+    return out.index_add(0, rows, w[rows, sensors] * pair_loss(rows, sensors))
+
+
+def sample_sensor_subset(b: int, m: int, p: float, generator: torch.Generator | None = None,
+                         device=None) -> torch.Tensor:
+    """(b, m) bool, each True with probability p, never a whole row: one sensor of a full row is restored."""
+    gdev = generator.device if generator is not None else device
+    pick = torch.rand(b, m, generator=generator, device=gdev) < p
+    keep = torch.randint(m, (b,), generator=generator, device=gdev)  # drawn always: a fixed number of draws
+    full = pick.all(1)
+    pick[full, keep[full]] = False
+    return pick.to(device)
+
+
+# --- with the policy ---------------------------------------------------------------------------------------
+
+
+def corrupted_velocity(policy: FlowPolicy, batch: Mapping, tokens: Mapping[str, torch.Tensor],
+                       corrupted: Mapping[str, torch.Tensor], pattern: torch.Tensor, rows: torch.Tensor,
+                       x_t: torch.Tensor, t: torch.Tensor, reencode_all: bool = False,
+                       clean: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+    """Velocity (K, H, A) of samples ``rows`` (K,) with sensor i replaced by ``corrupted[i]`` where pattern[k, i].
+
+    tokens: the clean pass's sensor tokens {sensor: (B, N_m, D)}; corrupted: {sensor: (B, 3, H, W)}, the whole
+    batch's corrupted images; x_t, t: the clean pass's (B, H, A) and (B,). Only the corrupted sensors of each row
+    are re-encoded; ``reencode_all`` (with the clean float images ``clean``) re-encodes everything instead, the
+    reference the tests compare against.
+    """
+    new = {}
+    for i, s in enumerate(policy.cfg.sensors):
+        hit = pattern[:, i]  # (K,)
+        if reencode_all:
+            imgs = torch.where(hit[:, None, None, None], corrupted[s][rows], clean[s][rows])
+            new[s] = policy.embed_sensors({s: imgs})[s]
+            continue
+        sel = hit.nonzero().squeeze(1)
+        new[s] = tokens[s][rows]
+        if sel.numel():
+            new[s] = new[s].index_copy(0, sel, policy.embed_sensors({s: corrupted[s][rows[sel]]})[s])
+    image_mask = batch.get("image_mask")  # corrupted sensors keep image_mask True (Table 1, set_mask False)
+    prefix = policy.embed_prefix(new, None if image_mask is None else image_mask[rows], batch["lang_tokens"][rows],
+                                 batch["lang_mask"][rows], batch["state"][rows])
+    return policy.velocity(prefix, x_t[rows], t[rows])
+
+
+def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: EGRConfig | None = None,
+                  generator: torch.Generator | None = None, *, skip_zero: bool = True,
+                  reencode_all: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+    """Loss of one collated batch for ``method`` in METHODS; returns (loss, metrics).
+
+    batch: images {sensor: uint8 (B, H, W, 3)}, state (B, S), lang_tokens (B, L) long, lang_mask (B, L) bool,
+    actions (B, H, A) and state already normalised, action_mask (B, H) bool, evidence (B, M) in sensor order,
+    gate (B,) bool; optional image_mask (B, M) bool. metrics: loss, L_flow, L_inv, L_suff (0 outside EGR),
+    inv_active / suff_active (fraction of (sample, sensor) pairs with a nonzero gated weight), gate_frac,
+    corrupted_passes (velocity calls on corrupted inputs: at most one per term; "full" batches all of a term's
+    active (sample, sensor) pairs into its one call, the compute of the paper's |M| passes) and corrupted_rows
+    (samples in those calls).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    cfg = cfg or EGRConfig()
+    if generator is None:  # the corruption operators need an explicit generator: seed one from the global RNG
+        generator = torch.Generator().manual_seed(int(torch.randint(2**62, ()).item()))
+    g, sensors = generator, policy.cfg.sensors
+    actions, amask = batch["actions"], batch["action_mask"]
+    b, dev = actions.shape[0], actions.device
+    noise = randn(actions.shape, g, dev)
+    t = sample_time(b, g, dev)
+    x_t = interpolate(actions, noise, t)
+    images = images_to_float(batch["images"])
+    if method == "augment":
+        pick = sample_sensor_subset(b, len(sensors), cfg.augment_p, g, dev)
+        images = corrupt_sensors(images, pick, sensors, training_erasure, g)
+    tokens = policy.embed_sensors(images)
+    prefix_tokens = tokens
+    if method == "moddrop":
+        prefix_tokens = policy.drop_sensor_tokens(tokens, sample_sensor_subset(b, len(sensors), cfg.moddrop.p, g, dev))
+    prefix = policy.embed_prefix(prefix_tokens, batch.get("image_mask"), batch["lang_tokens"], batch["lang_mask"],
+                                 batch["state"])
+    v_clean = policy.velocity(prefix, x_t, t)
+    l_flow = masked_mse(v_clean, flow_target(actions, noise), amask)
+    metrics = {"L_flow": l_flow.item(), "L_inv": 0.0, "L_suff": 0.0, "corrupted_passes": 0, "corrupted_rows": 0}
+    loss = l_flow
+    if method == "egr":
+        if batch["evidence"].shape[1] != len(sensors):
+            raise ValueError(f"evidence has {batch['evidence'].shape[1]} columns for sensors {sensors}")
+        target = v_clean.detach() if cfg.detach_clean else v_clean
+        w_inv, w_suff = regulariser_weights(batch["evidence"], batch["gate"], cfg)
+        for name, w, lam in (("inv", w_inv, cfg.lambda_inv), ("suff", w_suff, cfg.lambda_suff)):
+            corrupted = {s: training_erasure(images[s], g) for s in sensors}  # one C_m draw per (sample, sensor)
+
+            def pair_loss(rows, m, name=name, corrupted=corrupted):
+                pattern = torch.nn.functional.one_hot(m, len(sensors)).bool()  # (K, M): corrupt m only
+                if name == "suff":
+                    pattern = ~pattern  # corrupt every sensor but m
+                v = corrupted_velocity(policy, batch, tokens, corrupted, pattern, rows, x_t, t, reencode_all, images)
+                metrics["corrupted_passes"] += 1
+                metrics["corrupted_rows"] += rows.numel()
+                return masked_mse(v, target[rows], amask[rows], per_sample=True)
+
+            if cfg.estimator == "is":
+                per_sample = importance_sampled(w, pair_loss, g, skip_zero)
+            else:
+                per_sample = full_sum(w, pair_loss, skip_zero)
+            term = per_sample.mean()
+            loss = loss + lam * term
+            metrics[f"L_{name}"] = term.item()
+            metrics[f"{name}_active"] = (w > 0).float().mean().item()
+        metrics["gate_frac"] = batch["gate"].float().mean().item()
+    metrics["loss"] = loss.item()
+    return loss, metrics

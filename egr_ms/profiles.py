@@ -1,0 +1,53 @@
+"""Run profiles: the paper's scale as the defaults, and the one place where the CPU profiles scale it down.
+
+``paper`` is the study at the paper's size (meant for a GPU machine), ``quick`` the README's main job on a 2-core
+CPU, ``smoke`` a toy-sized run of the same code path. Each stage's config is a dataclass whose defaults are the
+paper's values; ``PROFILES`` overrides fields with the reason written next to them.
+"""
+
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass, field, replace
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Demonstration collection (``python -m egr_ms.collect``) and benchmark curation."""
+
+    train_episodes: int = 200  # successful demos per task (BEHAVIOR-1K's challenge data: 200 per task)
+    train_seed: int = 0  # training demos use seeds train_seed, train_seed + 1, ...
+    # candidate pool for curation: the paper curates one episode of each of its 11 tasks (118 candidate segments);
+    # our 8 tasks have 2-4 segments each, so 5 episodes per task give a pool of the paper's size
+    eval_episodes: int = 5
+    eval_seed: int = 100_000  # evaluation episodes: far from every training seed range
+    num_workers: int = 2  # CPU processes (one scene each)
+
+    def __post_init__(self):
+        if self.train_seed + 2 * self.train_episodes + 10 > self.eval_seed:
+            raise ValueError(f"training seeds {self.train_seed}.. (up to {2 * self.train_episodes + 10} tried) "
+                             f"would reach the evaluation seeds {self.eval_seed}..")
+
+
+@dataclass(frozen=True)
+class Profile:
+    name: str
+    demos: DemoConfig = field(default_factory=DemoConfig)
+
+
+PROFILES: dict[str, Profile] = {
+    "paper": Profile("paper"),
+    # 2-hour budget on 2 CPU cores: ~12 k training frames collect in ~5 min
+    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=12)),
+    # a first look in minutes: a handful of demos, a small candidate pool
+    "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1)),
+}
+
+
+def get_profile(name: str) -> Profile:
+    """The profile called ``name``; a clear error naming the choices otherwise."""
+    if name not in PROFILES:
+        close = difflib.get_close_matches(name, PROFILES, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown profile {name!r}{hint}; choose from {', '.join(PROFILES)}")
+    return PROFILES[name]
