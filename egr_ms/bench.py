@@ -3,7 +3,9 @@
 Usage:
     python -m egr_ms.bench env [--steps 200] [--json]
     python -m egr_ms.bench tasks [--steps 100] [--json]
-    python -m egr_ms.bench collect [--episodes 4] [--json]
+    python -m egr_ms.bench collect [--json]
+    python -m egr_ms.bench train [--json]
+    python -m egr_ms.bench eval [--json]
 
 ``env``: median (of 3 runs) control steps per second of our robot with all four sensors (head, two wrists, tactile;
 rgb+segmentation) on this machine, and in the same run ManiSkill's stock ``TwoRobotPickCube-v1`` with two
@@ -17,6 +19,18 @@ seeded random actions. ``--json``: an object mapping task id to steps/s.
 second of wall time, with one and with two worker processes, on the same episodes (PushBlock and TidyBlock seeds
 into temporary folders; the two-worker figure includes starting the workers). Keys: ``frames_per_s_1``,
 ``frames_per_s_2``, ``speedup``.
+
+``train``: median optimizer-step time of vanilla, EGR (importance-sampled, the paper's estimator) and EGR with the
+full sum over sensors at the same batch, and the inference latency of a policy of each method
+(``egr_ms.train.speed``). Keys include ``egr_over_vanilla``, ``fullsum_over_vanilla``,
+``inference_egr_over_vanilla``.
+
+``eval``: Suite 2 rollouts (an untrained policy of the quick profile's size, so every trial runs its whole horizon
+budget; Clean; stride 8 of a 16-step chunk) on the two TidyBlock MAN segments, 4 trials each, in env-steps
+(control steps) per second and trials per minute, with 1 env in this process, 2 envs in this process and 2 worker
+processes. Each configuration first runs one warm-up trial per env (building the task env, not timed). Keys:
+``env_steps_per_s_<config>``, ``trials_per_min_<config>`` for configs ``sync1``, ``sync2``, ``async2``, and
+``env_steps`` (per configuration).
 """
 
 from __future__ import annotations
@@ -98,6 +112,39 @@ def bench_collect(episodes: int = 4) -> dict:
     return out
 
 
+def bench_eval(trials: int = 4) -> dict:
+    import tempfile
+    from pathlib import Path
+
+    from egr_ms.demos.benchmark import load_benchmark
+    from egr_ms.eval.policies import ENV_IMAGE_SIZES, load_policies, untrained_checkpoint
+    from egr_ms.eval.rollout import make_trial_vector
+    from egr_ms.eval.suite2 import Suite2Config, _run_policy
+
+    torch.set_num_threads(1)
+    segs = [s for s in load_benchmark(kinds=("MAN",)) if s.task == "EGR-TidyBlock-v0"][:2]
+    out = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = untrained_checkpoint(Path(tmp) / "policy.pt", [s.instruction for s in segs])
+        pol = load_policies([str(ckpt)])[0]
+        for label, n, vector in (("sync1", 1, "sync"), ("sync2", 2, "sync"), ("async2", 2, "async")):
+            cfg = Suite2Config(trials=trials, num_envs=n, vector=vector)
+            venv = make_trial_vector(n, 8, ENV_IMAGE_SIZES, vector)
+            try:
+                list(_run_policy(pol, [(segs[0], "Clean", 1000 + i) for i in range(n)], venv, 8, cfg, Path(tmp)))
+                todo = [(s, "Clean", k) for s in segs for k in range(trials)]
+                t0 = time.perf_counter()
+                recs = list(_run_policy(pol, todo, venv, 8, cfg, Path(tmp)))
+                wall = time.perf_counter() - t0
+            finally:
+                venv.close()
+            steps = sum(r["steps"] for r in recs)
+            out[f"env_steps_per_s_{label}"] = steps / wall
+            out[f"trials_per_min_{label}"] = 60.0 * len(recs) / wall
+            out["env_steps"] = steps
+    return out
+
+
 def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
     width = max(len(k) for k, _ in rows)
     print(title)
@@ -107,7 +154,7 @@ def _print_table(title: str, rows: list[tuple[str, str]]) -> None:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("name", choices=["env", "tasks", "collect"], help="which benchmark")
+    parser.add_argument("name", choices=["env", "tasks", "collect", "train", "eval"], help="which benchmark")
     parser.add_argument("--steps", type=int, default=None, help="steps per measurement (env 200, tasks 100)")
     parser.add_argument("--no-vec", action="store_true", help="skip the two-worker AsyncVectorEnv figure")
     parser.add_argument("--json", action="store_true", help="end with one JSON line of the figures")
@@ -116,12 +163,32 @@ def main(argv: list[str] | None = None) -> dict:
         res = bench_tasks(args.steps or 100)
         _print_table("Task step rate on this machine (all sensors + evidence, random actions), steps/s",
                      [(k, f"{v:.1f}") for k, v in res.items()])
+    if args.name == "train":
+        from egr_ms.train.speed import bench_train
+
+        res = bench_train()
+        _print_table(f"Training step on this CPU (quick-profile policy, batch {res['batch']}, {res['threads']} thread)",
+                     [("vanilla step, s", f"{res['vanilla_step_s']:.3f}"),
+                      ("EGR step (importance-sampled), s", f"{res['egr_step_s']:.3f}"),
+                      ("EGR step (full sum, 2|M|+1 passes), s", f"{res['fullsum_step_s']:.3f}"),
+                      ("EGR / vanilla", f"{res['egr_over_vanilla']:.2f}x  (target <= 2.8x)"),
+                      ("full sum / vanilla", f"{res['fullsum_over_vanilla']:.2f}x"),
+                      ("inference vanilla / moddrop / egr, ms", " / ".join(f"{1e3 * v:.1f}"
+                                                                          for v in res["inference_s"].values())),
+                      ("inference EGR / vanilla", f"{res['inference_egr_over_vanilla']:.3f}x")])
     if args.name == "collect":
         res = bench_collect()
         _print_table(f"Demonstration collection on this machine ({res['frames']} frames, all sensors, HDF5)",
                      [("1 worker, frames/s", f"{res['frames_per_s_1']:.1f}"),
                       ("2 workers, frames/s", f"{res['frames_per_s_2']:.1f}"),
                       ("speedup", f"{res['speedup']:.2f}x")])
+    if args.name == "eval":
+        res = bench_eval()
+        _print_table(f"Suite 2 rollouts on this machine ({res['env_steps']} env-steps per configuration, all sensors)",
+                     [(f"{label}, env-steps/s | trials/min", f"{res[f'env_steps_per_s_{key}']:.1f} | "
+                       f"{res[f'trials_per_min_{key}']:.1f}")
+                      for key, label in (("sync1", "1 env, in process"), ("sync2", "2 envs, in process"),
+                                         ("async2", "2 worker processes"))])
     if args.name == "env":
         res = bench_env(args.steps or 200, vec=not args.no_vec)
         rows = [

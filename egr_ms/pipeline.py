@@ -3,14 +3,15 @@
 Usage:
     python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force]
 
-Stages that exist so far (later issues add collect, curate, train, eval and report):
+Stages, in order (evaluation and the report come next):
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
 - ``evidence``: one evidence strip per benchmark task (``evidence/<task>.png``);
 - ``bench_env``: the env step-rate benchmark against ManiSkill's stock two-Panda env (``bench_env.json``);
 - ``bench_tasks``: steps/s of every task with all sensors (``bench_tasks.json``);
 - ``demos_train``: the profile's training demonstrations (``demos/train/``, summary ``demos_train.json``);
 - ``benchmark``: evaluation demonstrations (``demos/eval/``) curated into a benchmark (``benchmark/``), with the
-  filter funnel (``funnel.md``); the package ships the same benchmark (``egr_ms/benchmark/``).
+  filter funnel (``funnel.md``); the package ships the same benchmark (``egr_ms/benchmark/``);
+- ``train``: vanilla, ModDrop, EGR and the two ablations (``train/<method>/policy.pt``, ``metrics.csv``).
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
@@ -82,6 +83,43 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
     return out / "funnel.md"
 
 
+def stage_train(out: Path, profile: Profile) -> Path:
+    """Every study method, ``profile.parallel_runs`` at a time, each its own ``python -m egr_ms.train`` process
+    (one thread each); a run whose ``checkpoint.pt`` exists resumes, a finished one (``policy.pt``) is skipped."""
+    import os
+    import subprocess
+    import sys
+    from concurrent.futures import ThreadPoolExecutor
+
+    from egr_ms.profiles import STUDY_METHODS
+
+    def run(name: str) -> tuple[str, int]:
+        run_dir = out / "train" / name
+        if (run_dir / "policy.pt").exists():
+            return name, 0
+        cmd = [sys.executable, "-m", "egr_ms.train", *STUDY_METHODS[name], "--profile", profile.name,
+               "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
+        if (run_dir / "checkpoint.pt").exists():
+            cmd.append("--resume")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        with open(run_dir / "train.log", "a") as log:
+            env = dict(os.environ, OMP_NUM_THREADS="1")
+            return name, subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env).returncode
+
+    with ThreadPoolExecutor(profile.parallel_runs) as pool:
+        codes = dict(pool.map(run, STUDY_METHODS))
+    failed = [n for n, c in codes.items() if c != 0]
+    if failed:
+        raise RuntimeError(f"training failed for {failed}; see {out / 'train'}/<method>/train.log")
+    return out / "train"
+
+
+def _study_methods() -> list[str]:
+    from egr_ms.profiles import STUDY_METHODS
+
+    return list(STUDY_METHODS)
+
+
 def _task_strips() -> list[str]:
     from egr_ms.envs import TASK_IDS
 
@@ -96,6 +134,7 @@ STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path, Profile], Path]
     "bench_tasks": (lambda: ["bench_tasks.json"], stage_bench_tasks),
     "demos_train": (lambda: ["demos_train.json"], stage_demos_train),
     "benchmark": (lambda: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
+    "train": (lambda: [f"train/{m}/policy.pt" for m in _study_methods()], stage_train),
 }
 
 

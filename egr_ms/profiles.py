@@ -10,6 +10,9 @@ from __future__ import annotations
 import difflib
 from dataclasses import dataclass, field, replace
 
+from egr_ms.policy import PolicyConfig
+from egr_ms.train.trainer import TrainConfig
+
 
 @dataclass(frozen=True)
 class DemoConfig:
@@ -29,18 +32,40 @@ class DemoConfig:
                              f"would reach the evaluation seeds {self.eval_seed}..")
 
 
+# The policies the study trains: name -> ``python -m egr_ms.train`` flags (the paper's three, then the two
+# ablations a reviewer asks for: is EGR just augmentation? does the evidence matter?)
+STUDY_METHODS: dict[str, tuple[str, ...]] = {
+    "vanilla": (),
+    "moddrop": ("--moddrop",),
+    "egr": ("--egr",),
+    "augment": ("--augment",),
+    "egr_uniform": ("--egr", "--gating", "uniform"),
+}
+
+
 @dataclass(frozen=True)
 class Profile:
     name: str
     demos: DemoConfig = field(default_factory=DemoConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    parallel_runs: int = 1  # training runs at once (the CPU profiles: one per core, one thread each)
+
+
+# From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M
+# parameter policy, a 16-step chunk (half the paper's 32: half the action tokens), a larger learning rate for
+# random initial weights, batch 32 (paper 288), one loader worker per run so two runs can share the 2 cores.
+CPU_TRAIN = TrainConfig(steps=2_000, batch_size=32, lr=3e-4, warmup_steps=100, num_workers=1, ckpt_every=250,
+                        policy=PolicyConfig(chunk=16))
 
 
 PROFILES: dict[str, Profile] = {
     "paper": Profile("paper"),
     # 2-hour budget on 2 CPU cores: ~12 k training frames collect in ~5 min
-    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=12)),
+    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=12), train=CPU_TRAIN, parallel_runs=2),
     # a first look in minutes: a handful of demos, a small candidate pool
-    "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1)),
+    "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1),
+                     train=replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0),
+                     parallel_runs=2),
 }
 
 

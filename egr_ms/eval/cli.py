@@ -1,0 +1,115 @@
+"""Evaluate checkpoints on the benchmark: Suite 1 (inference only) and Suite 2 (rollouts), then the report.
+
+Usage:
+    python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
+        [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|RealDistractor|all] [--trials 20] \\
+        [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
+        [--benchmark DIR] [--record] --out runs/quick/eval
+    python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
+
+``--regime all`` evaluates each segment on its own regimes (NAV: Clean, SingleUseful; MAN: Clean, NoUseless,
+UsefulOnly; touch: Clean, SingleUseful, RealDistractor). ``--segments K`` keeps the first K segments of each kind
+(a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what is there, so an
+interrupted evaluation resumes. ``--record`` writes ``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
+views the policy saw at each replanning step (corrupted), head | left wrist | right wrist | pad. Unless
+``--no-report``, the run ends with ``OUT/report.md`` / ``report.tex`` over everything in OUT.
+A method is named after its training config (vanilla, moddrop, egr, augment, egr_uniform) or by NAME=PATH.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+from pathlib import Path
+
+from egr_ms.eval import regimes as rg
+from egr_ms.train.checkpoint import CheckpointError
+
+KINDS = ("NAV", "MAN", "touch")
+
+
+def first_per_kind(segments: list, k: int | None) -> list:
+    """The first ``k`` segments of each kind, in benchmark order (all for None)."""
+    if k is None:
+        return list(segments)
+    seen: dict[str, int] = {}
+    out = []
+    for s in segments:
+        seen[s.kind] = seen.get(s.kind, 0) + 1
+        if seen[s.kind] <= k:
+            out.append(s)
+    return out
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--ckpt", action="append", required=True, metavar="[NAME=]PATH",
+                   help="a checkpoint (policy.pt); repeat for several methods")
+    p.add_argument("--suite", choices=["1", "2", "all"], default="all")
+    p.add_argument("--regime", default=rg.ALL, help="a regime or 'all' (each segment's own regimes)")
+    p.add_argument("--trials", type=int, default=20, help="Suite 2 rollouts per (segment, regime) (paper: 20)")
+    p.add_argument("--num-envs", type=int, default=2, help="Suite 2 trials in flight")
+    p.add_argument("--vector", choices=["auto", "sync", "async"], default="auto",
+                   help="Suite 2 envs in this process (sync) or one worker process each (async; auto: n > 1)")
+    p.add_argument("--stride", type=int, default=None, help="actions executed per policy call (default chunk / 2)")
+    p.add_argument("--out", required=True)
+    p.add_argument("--benchmark", default=None, help="benchmark folder (default: the package's)")
+    p.add_argument("--segments", type=int, default=None, metavar="K", help="only the first K segments per kind")
+    p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated subset of NAV, MAN, touch")
+    p.add_argument("--record", action="store_true", help="Suite 2: a video of the policy's views per trial")
+    p.add_argument("--threads", type=int, default=1, help="torch threads for the policy (1: no oversubscription)")
+    p.add_argument("--no-report", action="store_true", help="skip OUT/report.md")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def main(argv: list[str] | None = None) -> dict:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv[:1] == ["report"]:
+        from egr_ms.eval.report import main as report_main
+
+        return report_main(argv[1:])
+    import torch
+
+    from egr_ms.demos.benchmark import load_benchmark
+    from egr_ms.eval.policies import load_policies
+    from egr_ms.eval.report import render
+    from egr_ms.eval.suite1 import run_suite1
+    from egr_ms.eval.suite2 import Suite2Config, run_suite2
+
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip())
+    bad = [k for k in kinds if k not in KINDS]
+    if bad or not kinds:
+        parser.exit(2, f"error: unknown segment kinds {bad}; choose from {', '.join(KINDS)}\n")
+    if args.segments is not None and args.segments < 1:
+        parser.exit(2, f"error: --segments must be >= 1, got {args.segments}\n")
+    try:
+        rg.check_regime(args.regime)
+        cfg2 = Suite2Config(trials=args.trials, stride=args.stride, num_envs=args.num_envs, vector=args.vector,
+                            record=args.record)
+        policies = load_policies(args.ckpt)
+        segments = first_per_kind(load_benchmark(args.benchmark, kinds=kinds), args.segments)
+        pairs = rg.applicable(segments, args.regime)
+    except (ValueError, FileNotFoundError, CheckpointError) as e:
+        parser.exit(2, f"error: {e}\n")
+    logging.getLogger("mani_skill").setLevel(logging.ERROR)
+    torch.set_num_threads(args.threads)
+    out = Path(args.out)
+    summary: dict = dict(out=str(out), segments=len(segments), pairs=len(pairs),
+                         methods=[p.name for p in policies])
+    try:
+        if args.suite in ("1", "all"):
+            summary["suite1_written"] = len(run_suite1(policies, pairs, out, progress=not args.quiet))
+        if args.suite in ("2", "all"):
+            summary["suite2_written"] = len(run_suite2(policies, pairs, cfg2, out, progress=not args.quiet))
+        if not args.no_report:
+            summary["report"] = str(render([out], out)["md"])
+    except ValueError as e:  # e.g. resuming into records made with another stride
+        parser.exit(2, f"error: {e}\n")
+    for k, v in summary.items():
+        print(f"{k}: {v}")
+    return summary

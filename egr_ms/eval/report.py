@@ -1,0 +1,273 @@
+"""The evaluation report, recomputed from result records only (``suite1.jsonl``, ``suite2.jsonl``).
+
+Usage:
+    python -m egr_ms.eval report --results runs/eval_vanilla runs/eval_egr --out runs/report
+
+Writes ``report.md`` and ``report.tex`` (the same tables), and ``suite2_sr_<kind>.png`` bar charts. Tables:
+- Suite 1 (paper Table 1 / appendix "Suite 1 per-cell statistics"): one row per (kind / regime panel, method):
+  segments n, Full and corrupt MSE mean ± SE, Ratio % ± SE [95% CI] (``stats.suite1_cell``: ratio of means, paired
+  bootstrap over segments). Clean panels are left out: their Ratio is 0 by construction (same noise, same views).
+- Suite 2 (Table 2 / appendix Suite 2 tables): one row per (kind / regime, method): SR % mean ± SE [bootstrap CI]
+  over segments, the pooled n/N with its Wilson 95% interval, and for MAN and touch EC % and Dist (m) likewise.
+- Significance (appendix C.3): one-sided paired Wilcoxon of EGR against each other method on per-segment Delta
+  (Suite 1) and SR / EC / Dist (Suite 2), direction from ``stats.METRIC_DIRECTION``; two-sided Fisher exact on
+  the pooled Suite 2 success counts with the odds ratio EGR / baseline.
+Every comparison uses the segments all compared methods have records for (paired by segment); n says how many.
+Bars show mean SR ± SE over segments (``tables.bar_chart`` draws symmetric errors; the CIs are in the tables).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import math
+import os
+from collections import defaultdict
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from egr_ms.demos.curate import KIND_REGIMES, REGIMES
+from egr_ms.eval import stats, tables
+from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, SUITE2_FILE, SUITE2_KEY, read_jsonl
+
+log = logging.getLogger(__name__)
+
+KINDS = ("NAV", "MAN", "touch")
+EGR = "egr"
+_LABELS = ("Panel", "Method", "Condition", "Comparison", "Metric")
+_ORDER = ("vanilla", "moddrop", "augment", "egr_uniform", EGR)  # baselines first, EGR last (bar_chart's "ours")
+
+
+def method_order(names) -> list[str]:
+    """Baselines in a fixed order, unknown names after them, EGR last.
+
+    >>> method_order(["egr", "zeta", "vanilla"])
+    ['vanilla', 'zeta', 'egr']
+    """
+    return sorted(set(names), key=lambda m: (m == EGR, _ORDER.index(m) if m in _ORDER else len(_ORDER), m))
+
+
+def load_records(paths: Sequence[str | os.PathLike]) -> tuple[list[dict], list[dict]]:
+    """Suite 1 and Suite 2 records of every results folder (or .jsonl file), deduplicated by key."""
+    s1, s2 = [], []
+    for p in map(Path, paths):
+        files = [p] if p.suffix == ".jsonl" else [p / SUITE1_FILE, p / SUITE2_FILE]
+        if not any(f.exists() for f in files):
+            raise FileNotFoundError(f"no {SUITE1_FILE} or {SUITE2_FILE} in {p}")
+        for f in files:
+            for r in read_jsonl(f):
+                (s1 if r.get("suite") == 1 else s2).append(r)
+    return _dedupe(s1, SUITE1_KEY), _dedupe(s2, SUITE2_KEY)
+
+
+def _dedupe(records: list[dict], key: tuple[str, ...]) -> list[dict]:
+    seen, out = set(), []
+    for r in records:
+        k = tuple(r[f] for f in key)
+        if k not in seen:
+            seen.add(k)
+            out.append(r)
+    ids = defaultdict(set)
+    for r in out:
+        ids[r["method"]].add(r["ckpt_id"])
+    clash = {m: sorted(v) for m, v in ids.items() if len(v) > 1}
+    if clash:
+        raise ValueError(f"several checkpoints share a method name {clash}; evaluate them with --ckpt NAME=PATH")
+    return out
+
+
+def _best(values: dict[str, float], lower: bool) -> set[str]:
+    """The methods at the best value (the paper bolds the best per column); none when all tie or only one method.
+
+    >>> sorted(_best({"a": 1.0, "b": 3.0, "c": 3.0}, lower=False)), _best({"a": 2.0, "b": 2.0}, lower=True)
+    (['b', 'c'], set())
+    """
+    target = (min if lower else max)(values.values())
+    best = {m for m, v in values.items() if v == target}
+    return best if len(best) < len(values) else set()
+
+
+def _panels(records: list[dict], skip_clean: bool) -> list[tuple[str, str]]:
+    have = {(r["kind"], r["regime"]) for r in records}
+    return [(k, g) for k in KINDS for g in REGIMES if (k, g) in have and g in KIND_REGIMES[k]
+            and not (skip_clean and g == "Clean")]
+
+
+def _by_segment(records: list[dict], kind: str, regime: str) -> tuple[list[str], dict[str, dict[str, list[dict]]]]:
+    """Methods of a panel and {method: {segment: [records]}} restricted to the segments every method has."""
+    cell: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
+    for r in records:
+        if r["kind"] == kind and r["regime"] == regime:
+            cell[r["method"]][r["segment"]].append(r)
+    methods = method_order(cell)
+    common = sorted(set.intersection(*(set(cell[m]) for m in methods))) if methods else []
+    return methods, {m: {s: cell[m][s] for s in common} for m in methods}
+
+
+# ---------------------------------------------------------------------------------------------------- Suite 1
+S1_HEADER = ["Panel", "Method", "n", "Full MSE", "Corrupt MSE", "Ratio %"]
+
+
+def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Rows of the Suite 1 table and of its Wilcoxon table (EGR vs each other method on per-segment Delta)."""
+    rows, sig = [], []
+    for kind, regime in _panels(records, skip_clean=True):
+        methods, cell = _by_segment(records, kind, regime)
+        segs = {m: list(cell[m]) for m in methods}
+        if not segs[methods[0]]:
+            continue
+        full = {m: np.array([cell[m][s][0]["mse_full"] for s in segs[m]]) for m in methods}
+        corrupt = {m: np.array([cell[m][s][0]["mse_corrupt"] for s in segs[m]]) for m in methods}
+        cells = {m: stats.suite1_cell(full[m], corrupt[m]) for m in methods}
+        best = _best({m: cells[m].ratio for m in methods}, lower=True)
+        for m in methods:
+            c = cells[m]
+            ratio = tables.format_cell(c.ratio, c.ratio_se, (c.ratio_low, c.ratio_high), signed=True)
+            rows.append({"Panel": f"{kind} / {regime}", "Method": m, "n": c.n,
+                         "Full MSE": tables.format_cell(c.full_mean, c.full_se, digits=4),
+                         "Corrupt MSE": tables.format_cell(c.corrupt_mean, c.corrupt_se, digits=4),
+                         "Ratio %": tables.bold(ratio) if m in best else ratio})
+        if EGR in methods:
+            for b in methods:
+                if b != EGR:
+                    w = stats.wilcoxon_one_sided(corrupt[EGR] - full[EGR], corrupt[b] - full[b], "delta")
+                    sig.append({"Panel": f"{kind} / {regime}", "Comparison": f"EGR vs {b}", "n": w.n,
+                                "W": f"{w.statistic:.1f}", "p": tables.format_p(w.pvalue)})
+    return rows, sig
+
+
+# ---------------------------------------------------------------------------------------------------- Suite 2
+S2_HEADER = ["Condition", "Method", "n_seg", "SR %", "pooled", "Wilson 95% CI", "EC %", "Dist (m)"]
+
+
+def _segment_values(recs: dict[str, list[dict]], metric: str) -> np.ndarray:
+    """Per-segment values: SR and EC in % of the segment's trials, Dist the mean of per-trial minimum distances."""
+    if metric == "dist":
+        return np.array([np.mean([r["dist"] for r in rs]) for rs in recs.values()])
+    return np.array([100.0 * np.mean([bool(r[metric]) for r in rs]) for rs in recs.values()])
+
+
+def _mean_cell(values: np.ndarray, digits: int) -> tuple[float, str]:
+    mean, se = stats.mean_se(values)
+    ci = stats.bootstrap_ci(values)
+    return mean, tables.format_cell(mean, None if math.isnan(se) else se, (ci.low, ci.high), digits=digits)
+
+
+def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict], dict]:
+    """Rows of the Suite 2 table, its Wilcoxon table and its Fisher table, and the bar chart data
+    {kind: (regimes, methods, SR means (R, K), SEs (R, K))}."""
+    rows, wil, fish = [], [], []
+    bars: dict[str, dict] = defaultdict(lambda: {"regimes": [], "cells": {}})
+    for kind, regime in _panels(records, skip_clean=False):
+        methods, cell = _by_segment(records, kind, regime)
+        if not cell[methods[0]]:
+            continue
+        metrics = ("sr",) if kind == "NAV" else ("sr", "ec", "dist")
+        key = {"sr": "success", "ec": "ec", "dist": "dist"}
+        vals = {(m, k): _segment_values(cell[m], key[k]) for m in methods for k in metrics}
+        texts, means = {}, {}
+        for m in methods:
+            for k in metrics:
+                means[m, k], texts[m, k] = _mean_cell(vals[m, k], 3 if k == "dist" else 2)
+        best = {k: _best({m: means[m, k] for m in methods}, lower=k == "dist") for k in metrics}
+        pooled = {m: (sum(bool(r["success"]) for rs in cell[m].values() for r in rs),
+                      sum(len(rs) for rs in cell[m].values())) for m in methods}
+        for m in methods:
+            s, n = pooled[m]
+            lo, hi = stats.wilson_interval(s, n)
+            cells = {k: tables.bold(texts[m, k]) if m in best[k] else texts[m, k] for k in metrics}
+            rows.append({"Condition": f"{kind} / {regime}", "Method": m, "n_seg": len(cell[m]), "SR %": cells["sr"],
+                         "pooled": f"{s}/{n}", "Wilson 95% CI": tables.format_ci((100 * lo, 100 * hi), 1),
+                         "EC %": cells.get("ec", "—"), "Dist (m)": cells.get("dist", "—")})
+        bars[kind]["regimes"].append(regime)
+        bars[kind]["cells"][regime] = {m: (means[m, "sr"], stats.mean_se(vals[m, "sr"])[1]) for m in methods}
+        if EGR not in methods:
+            continue
+        for b in (m for m in methods if m != EGR):
+            for k in metrics:
+                w = stats.wilcoxon_one_sided(vals[EGR, k], vals[b, k], k)
+                wil.append({"Metric": {"sr": "SR", "ec": "EC", "dist": "Dist"}[k], "Condition": f"{kind} / {regime}",
+                            "Comparison": f"EGR vs {b}", "n_seg": w.n, "nonzero": w.n_nonzero,
+                            "W": f"{w.statistic:.1f}", "p": tables.format_p(w.pvalue)})
+            f = stats.fisher_exact(*pooled[EGR], *pooled[b])
+            fish.append({"Condition": f"{kind} / {regime}", "Comparison": f"EGR vs {b}",
+                         "EGR n/N": "{}/{}".format(*pooled[EGR]), "baseline n/N": "{}/{}".format(*pooled[b]),
+                         "Odds ratio": tables.format_number(f.odds_ratio, 2), "p": tables.format_p(f.pvalue)})
+    return rows, wil, fish, dict(bars)
+
+
+def _charts(bars: dict, out: Path) -> list[Path]:
+    paths = []
+    for kind, data in bars.items():
+        regimes = data["regimes"]
+        methods = method_order({m for r in regimes for m in data["cells"][r]})
+        if any(set(data["cells"][r]) != set(methods) for r in regimes):
+            continue  # a method missing in some regime: no common bars
+        v = [[data["cells"][r][m][0] for m in methods] for r in regimes]
+        e = [[np.nan_to_num(data["cells"][r][m][1]) for m in methods] for r in regimes]
+        paths.append(tables.bar_chart(out / f"suite2_sr_{kind}.png", regimes, methods, v, e,
+                                      title=f"Suite 2 {kind}: success rate", ylabel="SR % (mean ± SE over segments)",
+                                      ours=EGR if EGR in methods else None))
+    return paths
+
+
+def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict[str, Path]:
+    """Write report.md, report.tex and the charts for the records under ``results``; returns the paths."""
+    s1, s2 = load_records(results)
+    out = Path(out)
+    md = ["# Evaluation report", "", f"Sources: {', '.join(map(str, results))}", ""]
+    ckpts = {r["method"]: (r["ckpt_id"], r.get("ckpt", "")) for r in s1 + s2}
+    md += ["| Method | ckpt_id | checkpoint |", "|:--|:--|:--|"]
+    md += [f"| {m} | {ckpts[m][0]} | {ckpts[m][1]} |" for m in method_order(ckpts)]
+    tex: list[str] = []
+    sections = []
+    if s1:
+        r1, sig1 = suite1_rows(s1)
+        sections += [("Suite 1: action deviation under corruption (MSE on the relevant dims; Ratio lower is better)",
+                      S1_HEADER, r1, "tab:suite1"),
+                     ("Suite 1: one-sided paired Wilcoxon, EGR Delta < baseline Delta",
+                      ["Panel", "Comparison", "n", "W", "p"], sig1, "tab:sig-suite1")]
+    if s2:
+        r2, wil, fish, bars = suite2_rows(s2)
+        sections += [("Suite 2: rollouts (SR, EC: mean ± SE [bootstrap CI] over segments, %; Dist in m)",
+                      S2_HEADER, r2, "tab:suite2"),
+                     ("Suite 2: one-sided paired Wilcoxon on per-segment values (SR, EC: EGR > baseline; "
+                      "Dist: EGR < baseline)", ["Metric", "Condition", "Comparison", "n_seg", "nonzero", "W", "p"],
+                      wil, "tab:sig-suite2"),
+                     ("Suite 2: two-sided Fisher exact on pooled success counts (odds ratio EGR / baseline)",
+                      ["Condition", "Comparison", "EGR n/N", "baseline n/N", "Odds ratio", "p"], fish,
+                      "tab:fisher-suite2")]
+    for title, header, rows, label in sections:
+        md += ["", f"## {title}", ""]
+        align = "".join("l" if h in _LABELS else "r" for h in header)  # labels left, numbers right
+        md.append(tables.markdown_table(header, rows, align) if rows else
+                  "(nothing to compare: EGR or a baseline missing)")
+        if rows:
+            tex += [tables.latex_table(header, rows, tables.latex_escape(title), label, align), ""]
+    paths = {"md": tables.write_atomic(out / "report.md", "\n".join(md) + "\n"),
+             "tex": tables.write_atomic(out / "report.tex", "\n".join(tex) + "\n")}
+    if s2:
+        charts = _charts(bars, out)
+        for p in charts:
+            paths[p.stem] = p
+        if charts:
+            md += ["", "## Figures", ""] + [f"![{p.stem}]({p.name})" for p in charts]
+            tables.write_atomic(out / "report.md", "\n".join(md) + "\n")
+    return paths
+
+
+def main(argv: list[str] | None = None) -> dict[str, Path]:
+    parser = argparse.ArgumentParser(prog="python -m egr_ms.eval report", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--results", nargs="+", required=True, help="results folders (or .jsonl files)")
+    parser.add_argument("--out", required=True, help="folder for report.md, report.tex and the charts")
+    args = parser.parse_args(argv)
+    try:
+        paths = render(args.results, args.out)
+    except (FileNotFoundError, ValueError) as e:
+        parser.exit(2, f"error: {e}\n")
+    for name, p in paths.items():
+        print(f"{name}: {p}")
+    return paths

@@ -1,0 +1,175 @@
+"""Suite 1: inference-only action deviation under a regime (paper Sec. 4.2, appendix C.1).
+
+For a segment with frames F (its ``length`` control steps from the snapshot) and relevant action dims D
+(``seg.relevant_dims``: base for NAV, torso + both arms for MAN and touch), per checkpoint and regime:
+
+    MSE_full    = 1/|F| sum_t  mean_{h, d in D} (pi(o_t^full)[h, d]    - a*_t[h, d])^2
+    MSE_corrupt = 1/|F| sum_t  mean_{h, d in D} (pi(o_t^corrupt)[h, d] - a*_t[h, d])^2
+    Delta = MSE_corrupt - MSE_full,    Ratio = 100 * Delta / MSE_full (%)
+
+in the env's normalised action units, where a*_t = seg.actions[t : t + H] is the demonstration's chunk from frame
+t (H the policy's chunk) and the mean over h runs over the chunk steps the segment's stored actions cover (always
+all H for H <= 32, ``CHUNK_MAX``). The paper writes a squared norm over D; we average over the |D| dims and the H
+steps (a per-element MSE, "per-frame action MSE"), which only rescales every number of a kind by the same factor.
+
+Observations o_t: the demo's frames, reproduced by replaying ``seg.actions`` from the snapshot in a rebuilt scene
+(``demos.benchmark.restore``), so nothing but the snapshot is stored. o_t^corrupt: the same frames with the regime's
+sensors blacked out (one draw per frame and sensor, generator seeded by (segment, regime)); for RealDistractor a
+second replay with the distractors placed after the restore (seed ``regimes.distractor_seed(segment)``).
+
+Noise: the flow-matching noise of frame t is drawn from a generator seeded by (segment, t), the same tensor for
+the full and the corrupted pass, every regime and every checkpoint (methods are compared on the same draws; with
+Clean the two passes are then identical and MSE_corrupt == MSE_full exactly). All of a segment's frames go to the
+policy in padded batches (``policies.predict_rows``). One record per (checkpoint, segment, regime) is appended to
+``suite1.jsonl``; re-running skips those present.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from itertools import groupby
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from egr_ms import layout
+from egr_ms.demos.benchmark import restore
+from egr_ms.eval import regimes as rg
+from egr_ms.eval.policies import Policy, float_views, predict_rows
+from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog
+
+log = logging.getLogger(__name__)
+
+
+def replay_frames(env, seg, distractor_seed: int | None = None) -> dict:
+    """The segment's frames 0..length-1 from the snapshot, replaying its demo actions.
+
+    Returns ``images`` {sensor: uint8 (L, H, W, 3)}, ``state`` (L, 36) raw proprio and ``instruction``.
+    """
+    from egr_ms.demos.dataset import state_vector
+
+    restore(env, seg)
+    if distractor_seed is not None:
+        d = rg.DISTRACTORS
+        env.place_distractors(d.where, camera=d.camera, count=d.count, seed=distractor_seed)
+    obs = env.get_obs()
+    actions = torch.from_numpy(seg.actions)
+    frames = []
+    for t in range(seg.length):
+        frames.append(({s: obs["sensor_data"][s]["rgb"][0].clone() for s in layout.SENSORS},
+                       state_vector(obs["agent"])[0]))
+        if t + 1 < seg.length:
+            obs, *_ = env.step(actions[t][None])
+    return dict(images={s: torch.stack([f[0][s] for f in frames]) for s in layout.SENSORS},
+                state=torch.stack([f[1] for f in frames]), instruction=env.instructions[0])
+
+
+def target_chunks(actions: np.ndarray, frames: int, chunk: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ground-truth chunks (L, H, A) a*_t = actions[t : t + H] and their validity mask (L, H): steps past the stored
+    actions are False (and zero-filled).
+
+    >>> gt, m = target_chunks(np.arange(4.0)[:, None], frames=3, chunk=3)
+    >>> gt[..., 0].tolist(), m.tolist()
+    ([[0.0, 1.0, 2.0], [1.0, 2.0, 3.0], [2.0, 3.0, 0.0]], [[True, True, True], [True, True, True], [True, True, False]])
+    """
+    a = torch.as_tensor(actions, dtype=torch.float32)
+    idx = torch.arange(frames)[:, None] + torch.arange(chunk)[None]  # (L, H)
+    mask = idx < a.shape[0]
+    gt = a[idx.clamp(max=a.shape[0] - 1)] * mask[..., None]
+    return gt, mask
+
+
+def frame_mse(pred: torch.Tensor, gt: torch.Tensor, mask: torch.Tensor, dims: Sequence[int]) -> torch.Tensor:
+    """(L,) per-frame MSE over the valid chunk steps (mask (L, H)) and the action dims ``dims`` of (L, H, A) chunks.
+
+    >>> pred, gt = torch.zeros(1, 2, 3), torch.tensor([[[1.0, 2.0, 9.0], [3.0, 0.0, 9.0]]])
+    >>> frame_mse(pred, gt, torch.tensor([[True, True]]), [0, 1]).tolist()  # (1 + 4 + 9 + 0) / 4
+    [3.5]
+    """
+    d = list(dims)
+    err = (pred[..., d] - gt[..., d]) ** 2  # (L, H, |D|)
+    m = mask[..., None].to(err.dtype)
+    return (err * m).sum((1, 2)) / (m.sum((1, 2)) * len(d)).clamp_min(1.0)
+
+
+def frame_noise(seg_id: str, frames: int, chunk: int, action_dim: int) -> torch.Tensor:
+    """(L, H, A) noise, frame t's rows from a generator seeded by (segment, t) (the same for every method)."""
+    return torch.stack([torch.randn((chunk, action_dim), generator=torch.Generator().manual_seed(
+        rg.stable_seed("suite1", seg_id, t))) for t in range(frames)])
+
+
+def corrupted_frames(seg, regime: str, clean: dict, env) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+    """({sensor: float (L, 3, H, W)}, state (L, 36)): the segment's frames under ``regime`` (module docstring).
+    The state is the clean one except for RealDistractor, whose replay may differ physically (a bumped object)."""
+    if regime == "RealDistractor":
+        frames = replay_frames(env, seg, rg.distractor_seed(seg.id))
+        return float_views(frames["images"], layout.SENSORS), frames["state"]
+    views = float_views(clean["images"], layout.SENSORS)
+    gen = torch.Generator().manual_seed(rg.stable_seed("suite1", "corrupt", seg.id, regime))
+    return rg.corrupt_views(views, rg.regime_mask(seg, regime), layout.SENSORS, gen), clean["state"]
+
+
+def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], out: str | Path,
+               progress: bool = True) -> list[dict]:
+    """Evaluate every missing (policy, segment, regime) record; returns the records written now."""
+    import gymnasium as gym
+    from tqdm import tqdm
+
+    import egr_ms.envs  # noqa: F401
+
+    results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
+    written: list[dict] = []
+    pairs = sorted(pairs, key=lambda p: (p[0].task, p[0].id))
+    env, env_task = None, None
+    bar = tqdm(total=len(pairs) * len(policies), desc="suite 1", unit="rec", disable=not progress)
+    try:
+        for _, group in groupby(pairs, key=lambda p: p[0].id):
+            group = list(group)
+            seg = group[0][0]
+            todo = [(p, r) for p in policies for _, r in group if not results.done((p.ckpt_id, seg.id, r))]
+            bar.update(len(group) * len(policies) - len(todo))
+            if not todo:
+                continue
+            if env_task != seg.task:
+                if env is not None:
+                    env.close()
+                env = gym.make(seg.task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos")
+                env_task = seg.task
+            clean = replay_frames(env.unwrapped, seg)
+            full_views = float_views(clean["images"], layout.SENSORS)
+            corrupt = {r: corrupted_frames(seg, r, clean, env.unwrapped) for r in dict.fromkeys(r for _, r in todo)}
+            for pol in dict.fromkeys(p for p, _ in todo):
+                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol]):
+                    results.append(rec)
+                    written.append(rec)
+                    bar.update(1)
+    finally:
+        bar.close()
+        if env is not None:
+            env.close()
+    return written
+
+
+def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str]) -> list[dict]:
+    cfg = pol.runner.cfg
+    n = seg.length
+    gt, mask = target_chunks(seg.actions, n, cfg.chunk)
+    noise = frame_noise(seg.id, n, cfg.chunk, cfg.action_dim)
+    instr = [clean["instruction"]] * n
+    pick = lambda views: {s: views[s] for s in pol.runner.sensors}  # noqa: E731
+    full = frame_mse(predict_rows(pol.runner, pick(full_views), clean["state"], instr, noise), gt, mask,
+                     seg.relevant_dims)
+    out = []
+    for regime in regimes:
+        views, state = corrupt[regime]
+        cor = frame_mse(predict_rows(pol.runner, pick(views), state, instr, noise), gt, mask, seg.relevant_dims)
+        mse_full, mse_corrupt = float(full.mean()), float(cor.mean())
+        out.append(dict(suite=1, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, segment=seg.id,
+                        task=seg.task, kind=seg.kind, skill=seg.skill, regime=regime, frames=n, chunk=cfg.chunk,
+                        dims=list(seg.relevant_dims), mse_full=mse_full, mse_corrupt=mse_corrupt,
+                        delta=mse_corrupt - mse_full,
+                        ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
+                        corrupted=list(seg.regimes[regime])))
+    return out

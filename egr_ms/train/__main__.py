@@ -1,0 +1,93 @@
+"""Train a policy on collected demonstrations: vanilla (default), ModDrop or EGR, plus the two ablations.
+
+Usage:
+    python -m egr_ms.train [--egr | --moddrop | --augment] [--gating uniform] [--data demos/train] [--out DIR]
+                           [--steps N] [--batch-size N] [--profile quick|smoke|paper] [--resume]
+    torchrun --nproc-per-node 2 -m egr_ms.train --egr ...    # DDP (gloo on the CPU, nccl on CUDA)
+
+``--augment`` trains the flow loss on inputs corrupted by EGR's training operator with no consistency terms (is
+EGR just augmentation?); ``--egr --gating uniform`` weights every sensor equally (does the evidence matter?).
+The run writes ``checkpoint.pt`` (atomic, for ``--resume``), ``metrics.csv`` and finally ``policy.pt``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from dataclasses import replace
+
+from egr_ms.train.checkpoint import CheckpointError
+
+
+def parse_config(argv: list[str] | None = None):
+    from egr_ms.profiles import get_profile
+
+    parser = argparse.ArgumentParser(prog="python -m egr_ms.train", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    method = parser.add_mutually_exclusive_group()
+    method.add_argument("--egr", action="store_const", dest="method", const="egr")
+    method.add_argument("--moddrop", action="store_const", dest="method", const="moddrop")
+    method.add_argument("--augment", action="store_const", dest="method", const="augment",
+                        help="ablation: EGR's corruption as plain augmentation, no consistency losses")
+    parser.add_argument("--gating", choices=["evidence", "uniform"], default=None,
+                        help="EGR ablation: 'uniform' weights every sensor equally")
+    parser.add_argument("--estimator", choices=["is", "full"], default=None,
+                        help="EGR: importance-sampled (paper) or full sum over sensors")
+    parser.add_argument("--grad-through-clean", action="store_true",
+                        help="EGR: let the consistency terms' gradient flow into the clean prediction too")
+    parser.add_argument("--profile", default="quick", help="quick (CPU), smoke (toy) or paper")
+    parser.add_argument("--data", default="demos/train")
+    parser.add_argument("--out", default=None, help="default runs/<profile>/train/<method>")
+    parser.add_argument("--steps", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=None)
+    parser.add_argument("--lr", type=float, default=None)
+    parser.add_argument("--seed", type=int, default=None)
+    parser.add_argument("--num-workers", type=int, default=None)
+    parser.add_argument("--resume", action="store_true", help="continue out/checkpoint.pt on the same schedule")
+    args = parser.parse_args(argv)
+    try:
+        profile = get_profile(args.profile)
+    except ValueError as e:
+        parser.error(str(e))
+    cfg = profile.train
+    method = args.method or "vanilla"
+    if method != "egr" and (args.gating or args.estimator or args.grad_through_clean):
+        parser.error("--gating, --estimator and --grad-through-clean only apply to --egr")
+    egr = cfg.egr
+    egr = replace(egr, **{k: v for k, v in dict(gating=args.gating, estimator=args.estimator).items() if v})
+    if args.grad_through_clean:
+        egr = replace(egr, detach_clean=False)
+    overrides = dict(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
+                     num_workers=args.num_workers)
+    overrides = {k: v for k, v in overrides.items() if v is not None}
+    if overrides.get("steps", cfg.steps) <= cfg.warmup_steps:  # a short --steps run keeps 10% warmup
+        overrides["warmup_steps"] = overrides["steps"] // 10
+    try:
+        cfg = replace(cfg, method=method, egr=egr, **overrides)
+    except ValueError as e:
+        parser.error(str(e))
+    name = method + ("_uniform" if egr.gating == "uniform" and method == "egr" else "")
+    out = args.out or f"runs/{profile.name}/train/{name}"
+    return parser, cfg, args, out
+
+
+def main(argv: list[str] | None = None) -> dict:
+    from egr_ms.demos.trajectory import TrajectoryError
+    from egr_ms.train.trainer import train
+
+    parser, cfg, args, out = parse_config(argv)
+    try:
+        summary = train(cfg, args.data, out, resume=args.resume)
+    except (CheckpointError, TrajectoryError, ValueError) as e:
+        parser.exit(2, f"error: {e}\n")
+    if "policy" in summary:
+        keys = ("method", "steps", "loss", "L_flow", "L_inv", "L_suff", "median_step_s", "policy")
+        width = max(len(k) for k in keys)
+        for k in keys:
+            v = summary.get(k)
+            print(f"{k.ljust(width)}  {v:.4f}" if isinstance(v, float) else f"{k.ljust(width)}  {v}")
+    return summary
+
+
+if __name__ == "__main__":
+    main(sys.argv[1:])

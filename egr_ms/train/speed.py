@@ -1,0 +1,86 @@
+"""Training and inference cost of the methods, as ratios measured in one run (``python -m egr_ms.bench train``).
+
+One optimizer step (forward, backward, AdamW) of the quick profile's policy at the same batch for vanilla, EGR
+with the paper's importance-sampled estimator and EGR with the full sum over sensors (2|M| + 1 passes); and the
+inference latency (one action chunk for one observation, 10 Euler steps) of a policy of each method. The batch
+has random images and, per sample, the mean evidence of a benchmark segment (the shipped benchmark's mix of
+NAV, MAN and touch segments) with the gate open: the regularisers are active as on real data.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+import torch
+
+from egr_ms import layout
+from egr_ms.objective import training_loss
+from egr_ms.policy import FlowPolicy, PolicyConfig
+
+
+def synthetic_batch(cfg: PolicyConfig, batch: int, seed: int = 0) -> dict:
+    """A training batch of random inputs with benchmark-like evidence."""
+    from egr_ms.demos.benchmark import load_benchmark
+
+    g = torch.Generator().manual_seed(seed)
+    segs = load_benchmark()
+    ev = torch.tensor([[s.mean_evidence[m] for m in cfg.sensors] for s in segs], dtype=torch.float32)
+    pick = torch.randint(len(segs), (batch,), generator=g)
+    return dict(
+        images={m: torch.randint(0, 256, (batch, *hw, 3), generator=g, dtype=torch.uint8)
+                for m, hw in zip(cfg.sensors, cfg.image_sizes, strict=True)},
+        state=torch.randn(batch, cfg.state_dim, generator=g),
+        lang_tokens=torch.randint(2, 20, (batch, 10), generator=g), lang_mask=torch.ones(batch, 10, dtype=torch.bool),
+        actions=torch.randn(batch, cfg.chunk, cfg.action_dim, generator=g),
+        action_mask=torch.ones(batch, cfg.chunk, dtype=torch.bool), evidence=ev[pick],
+        gate=torch.ones(batch, dtype=torch.bool))
+
+
+def _step_time(cfg: PolicyConfig, batch: dict, method: str, estimator: str, steps: int) -> float:
+    from egr_ms.objective import EGRConfig
+
+    torch.manual_seed(0)
+    model = FlowPolicy(cfg)
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, betas=(0.9, 0.95))
+    egr = EGRConfig(estimator=estimator)
+    times = []
+    for k in range(steps + 2):  # two warm-up steps
+        t0 = time.perf_counter()
+        loss, _ = training_loss(model, batch, method, egr, torch.Generator().manual_seed(k))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[2:]))
+
+
+def _inference_time(cfg: PolicyConfig, seed: int, repeats: int) -> float:
+    torch.manual_seed(seed)  # a different policy per method: same architecture, other weights
+    model = FlowPolicy(cfg).eval()
+    b = synthetic_batch(cfg, 1, seed)
+    times = []
+    for k in range(repeats + 2):
+        t0 = time.perf_counter()
+        model.predict_action_chunk(b, torch.Generator().manual_seed(k))
+        times.append(time.perf_counter() - t0)
+    return float(np.median(times[2:]))
+
+
+def bench_train(batch: int = 32, steps: int = 10, threads: int = 1) -> dict:
+    """Median step and inference times and their ratios (same process, same batch)."""
+    from egr_ms.profiles import get_profile
+
+    torch.set_num_threads(threads)
+    cfg = replace(get_profile("quick").train.policy)
+    b = synthetic_batch(cfg, batch)
+    vanilla = _step_time(cfg, b, "vanilla", "is", steps)
+    egr = _step_time(cfg, b, "egr", "is", steps)
+    full = _step_time(cfg, b, "egr", "full", steps)
+    inf = {m: _inference_time(cfg, seed, 3 * steps) for seed, m in enumerate(("vanilla", "moddrop", "egr"))}
+    return dict(batch=batch, threads=threads, sensors=len(layout.SENSORS), vanilla_step_s=vanilla, egr_step_s=egr,
+                fullsum_step_s=full, egr_over_vanilla=egr / vanilla, fullsum_over_vanilla=full / vanilla,
+                inference_s={m: v for m, v in inf.items()},
+                inference_egr_over_vanilla=inf["egr"] / inf["vanilla"],
+                inference_moddrop_over_vanilla=inf["moddrop"] / inf["vanilla"])

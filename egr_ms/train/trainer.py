@@ -1,0 +1,300 @@
+"""Training loop: vanilla, ModDrop, EGR (and the two ablations) on collected demonstrations, resumable, DDP-ready.
+
+One loop for every method: ``objective.training_loss`` picks the loss. The run is a pure function of the config
+and the step: step s trains on the batch drawn by a generator seeded with (seed, s) and corrupts with another
+seeded with (seed, s, rank), and the learning rate is a function of s, so a run resumed from its last checkpoint
+follows exactly the schedule of an uninterrupted one. Under ``torchrun`` each rank takes its share of the global
+batch and PyTorch's DDP averages gradients (gloo on the CPU, nccl on CUDA).
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from egr_ms import layout
+from egr_ms.normalize import QuantileNormalizer
+from egr_ms.objective import METHODS, EGRConfig, training_loss
+from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer
+from egr_ms.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Training-loop settings; defaults are the paper's (appendix, training-config table)."""
+
+    method: str = "vanilla"  # vanilla | moddrop | egr | augment (objective.METHODS)
+    steps: int = 50_000  # paper: 50k (LoRA on a pretrained pi0.5; we train from scratch, see the profiles)
+    batch_size: int = 288  # global batch, split over DDP ranks (paper: 288)
+    lr: float = 2.5e-5  # peak (paper, for LoRA adapters on a pretrained model; from scratch needs more)
+    warmup_steps: int = 1_000  # linear warmup, then cosine decay to end_lr at `steps` (paper)
+    end_lr: float = 0.0
+    betas: tuple[float, float] = (0.9, 0.95)
+    eps: float = 1e-8
+    weight_decay: float = 1e-10
+    grad_clip: float = 1.0  # global-norm clip
+    seed: int = 0
+    num_workers: int = 8  # DataLoader workers per rank (paper: 8)
+    log_every: int = 10
+    ckpt_every: int = 500
+    policy: PolicyConfig = field(default_factory=PolicyConfig)
+    egr: EGRConfig = field(default_factory=EGRConfig)
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
+        for name in ("steps", "batch_size", "log_every", "ckpt_every"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.warmup_steps < self.steps:
+            raise ValueError(f"warmup_steps must be in [0, steps={self.steps}), got {self.warmup_steps}")
+
+
+def config_from_dict(d: dict) -> TrainConfig:
+    """Inverse of ``dataclasses.asdict`` for a TrainConfig (as stored in checkpoints)."""
+    from egr_ms.objective import ModDropConfig
+
+    egr = dict(d["egr"], moddrop=ModDropConfig(**d["egr"]["moddrop"]))
+    rest = {k: v for k, v in d.items() if k not in ("policy", "egr")}
+    return TrainConfig(**rest, betas=tuple(d["betas"]), policy=PolicyConfig(**d["policy"]), egr=EGRConfig(**egr))
+
+
+class LossModule(torch.nn.Module):
+    """The policy with the training objective as its forward, so DDP sees one forward per step."""
+
+    def __init__(self, policy: FlowPolicy, cfg: TrainConfig):
+        super().__init__()
+        self.policy, self.cfg = policy, cfg
+
+    def forward(self, batch: dict, generator: torch.Generator):
+        return training_loss(self.policy, batch, self.cfg.method, self.cfg.egr, generator)
+
+
+def learning_rate(cfg: TrainConfig, step: int) -> float:
+    """Linear warmup to ``lr`` over ``warmup_steps``, then cosine decay to ``end_lr`` at ``steps``.
+
+    >>> cfg = TrainConfig(steps=100, warmup_steps=10, lr=1.0)
+    >>> [round(learning_rate(cfg, s), 3) for s in (0, 9, 10, 55, 100)]
+    [0.1, 1.0, 1.0, 0.5, 0.0]
+    """
+    if step < cfg.warmup_steps:
+        return cfg.lr * (step + 1) / cfg.warmup_steps
+    frac = min(1.0, (step - cfg.warmup_steps) / max(1, cfg.steps - cfg.warmup_steps))
+    return cfg.end_lr + 0.5 * (cfg.lr - cfg.end_lr) * (1 + math.cos(math.pi * frac))
+
+
+# ---------------------------------------------------------------------------------------------------- data
+class StepBatches(torch.utils.data.Sampler):
+    """Index lists of steps ``start..steps-1``: step s draws ``batch`` indices with a generator seeded by (seed, s)
+    and this rank takes every world-th of them, so a batch depends only on the step (exact resume)."""
+
+    def __init__(self, n: int, batch: int, seed: int, start: int, steps: int, rank: int = 0, world: int = 1):
+        self.n, self.batch, self.seed, self.start, self.steps, self.rank, self.world = \
+            n, batch, seed, start, steps, rank, world
+
+    def __len__(self) -> int:
+        return self.steps - self.start
+
+    def __iter__(self):
+        for s in range(self.start, self.steps):
+            g = torch.Generator().manual_seed(self.seed * 1_000_003 + s)
+            yield torch.randint(self.n, (self.batch,), generator=g)[self.rank:: self.world].tolist()
+
+
+class Collate:
+    """Dataset samples -> the objective's batch: tokenised instructions, normalised state and actions."""
+
+    def __init__(self, tokenizer: WordTokenizer, state_norm: QuantileNormalizer, action_norm: QuantileNormalizer,
+                 max_lang_len: int):
+        self.tokenizer, self.state_norm, self.action_norm, self.max_lang_len = \
+            tokenizer, state_norm, action_norm, max_lang_len
+
+    def __call__(self, samples: list[dict]) -> dict:
+        ids, mask = self.tokenizer.encode([s["instruction"] for s in samples], self.max_lang_len)
+        stack = lambda k: torch.stack([s[k] for s in samples])  # noqa: E731
+        return dict(images={m: torch.stack([s["images"][m] for s in samples]) for m in samples[0]["images"]},
+                    state=self.state_norm(stack("state")), actions=self.action_norm(stack("actions")),
+                    action_mask=stack("action_mask"), evidence=stack("evidence"), gate=stack("gate"),
+                    lang_tokens=ids, lang_mask=mask)
+
+
+def data_fingerprint(dataset) -> str:
+    """Short hash of which episodes (task, seed, steps) a dataset holds: a resumed run must see the same data."""
+    key = json.dumps(sorted((e.task, e.seed, e.steps) for e in dataset.episodes))
+    return hashlib.sha1(key.encode()).hexdigest()[:12]
+
+
+def check_disjoint_from_benchmark(dataset, benchmark_dir: str | os.PathLike | None = None) -> None:
+    """Refuse training data that contains an episode the benchmark was curated from."""
+    from egr_ms.demos.benchmark import benchmark_seeds
+
+    try:
+        seeds = benchmark_seeds(benchmark_dir)
+    except FileNotFoundError:
+        return
+    clash = [(e.task, e.seed) for e in dataset.episodes if e.seed in set(seeds.get(e.task, []))]
+    if clash:
+        raise ValueError(f"training data holds {len(clash)} benchmark episodes (e.g. {clash[:3]}): evaluation "
+                         "segments must come from seeds disjoint from the training demos")
+
+
+# ---------------------------------------------------------------------------------------------------- loop
+def _dist() -> tuple[int, int]:
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1 and not torch.distributed.is_initialized():
+        torch.distributed.init_process_group("nccl" if torch.cuda.is_available() else "gloo")
+    if torch.distributed.is_initialized():
+        return torch.distributed.get_rank(), torch.distributed.get_world_size()
+    return 0, 1
+
+
+def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool = False,
+          progress: bool = True, benchmark_dir: str | os.PathLike | None = None) -> dict:
+    """Train ``cfg.method`` on the demos under ``data``; checkpoints and ``metrics.csv`` go to ``out``.
+
+    ``resume`` continues from ``out/checkpoint.pt`` (same config and data, else a ``CheckpointError``); without it
+    an existing checkpoint is an error too, so finished work is never overwritten by accident. Returns a summary
+    (final losses, step time, where ``policy.pt`` is).
+    """
+    from tqdm import tqdm
+
+    from egr_ms.demos.dataset import DemoDataset
+
+    rank, world = _dist()
+    device = "cuda" if torch.cuda.is_available() else "cpu"
+    out = Path(out)
+    ckpt_path = out / "checkpoint.pt"
+    torch.manual_seed(cfg.seed)
+    dataset = DemoDataset(data, horizon=cfg.policy.chunk, sensors=cfg.policy.sensors)
+    check_disjoint_from_benchmark(dataset, benchmark_dir)
+    fingerprint = data_fingerprint(dataset)
+    if dataset[0]["state"].shape[0] != cfg.policy.state_dim:
+        raise ValueError(f"the data's state has {dataset[0]['state'].shape[0]} dims, the policy expects "
+                         f"{cfg.policy.state_dim}")
+    start, ckpt = 0, None
+    if ckpt_path.exists():
+        if not resume:
+            raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
+        ckpt = load_checkpoint(ckpt_path)
+        if ckpt["train_config"] != asdict(cfg):
+            diff = {k: (ckpt["train_config"].get(k), v) for k, v in asdict(cfg).items()
+                    if ckpt["train_config"].get(k) != v}
+            raise CheckpointError(f"{ckpt_path} was trained with another config; differing (checkpoint, now): {diff}")
+        if ckpt["data_fingerprint"] != fingerprint:
+            raise CheckpointError(f"{ckpt_path} was trained on other data (fingerprint {ckpt['data_fingerprint']}, "
+                                  f"{data} has {fingerprint})")
+        start = ckpt["step"]
+    if ckpt is None:
+        tokenizer = WordTokenizer.build(dataset.instructions())
+        state_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_states()))
+        action_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_actions()))
+    else:
+        tokenizer = WordTokenizer.from_dict(ckpt["tokenizer"])
+        state_norm = QuantileNormalizer.from_state_dict(ckpt["state_norm"])
+        action_norm = QuantileNormalizer.from_state_dict(ckpt["action_norm"])
+    if len(tokenizer) > cfg.policy.vocab_size:
+        raise ValueError(f"the instructions have {len(tokenizer)} words, more than vocab_size "
+                         f"{cfg.policy.vocab_size}")
+    model = FlowPolicy(cfg.policy).to(device)
+    opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps,
+                            weight_decay=cfg.weight_decay)
+    if ckpt is not None:
+        model.load_state_dict(ckpt["model"])
+        opt.load_state_dict(ckpt["optimizer"])
+    step_fn = LossModule(model, cfg)
+    if world > 1:  # ModDrop's mask tokens (unused by the other methods) make some parameters gradient-free
+        step_fn = torch.nn.parallel.DistributedDataParallel(step_fn, find_unused_parameters=True)
+    loader = torch.utils.data.DataLoader(
+        dataset, batch_sampler=StepBatches(len(dataset), cfg.batch_size, cfg.seed, start, cfg.steps, rank, world),
+        collate_fn=Collate(tokenizer, state_norm, action_norm, cfg.policy.max_lang_len),
+        num_workers=cfg.num_workers, persistent_workers=False)
+    meta = dict(policy_config=asdict(cfg.policy), train_config=asdict(cfg), tokenizer=tokenizer.to_dict(),
+                state_norm=state_norm.state_dict(), action_norm=action_norm.state_dict(),
+                data_fingerprint=fingerprint, data=str(data), sensors=list(cfg.policy.sensors),
+                action_layout=dict(dim=layout.ACTION_DIM))
+    log_path = out / "metrics.csv"
+    if rank == 0:
+        out.mkdir(parents=True, exist_ok=True)
+        _truncate_log(log_path, start)
+    rows, times, last = [], [], {}
+    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.method}", disable=not progress or rank != 0)
+    step = start
+    model.train()
+    for step, batch in enumerate(loader, start=start):
+        t0 = time.perf_counter()
+        batch = _to(batch, device)
+        lr = learning_rate(cfg, step)
+        for group in opt.param_groups:
+            group["lr"] = lr
+        gen = torch.Generator(device).manual_seed((cfg.seed * 1_000_003 + step) * 64 + rank)
+        with torch.autocast("cuda", dtype=torch.bfloat16, enabled=device == "cuda"):
+            loss, metrics = step_fn(batch, gen)
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
+        opt.step()
+        times.append(time.perf_counter() - t0)
+        last = dict(step=step + 1, lr=lr, grad_norm=float(grad_norm), step_time=times[-1], **metrics)
+        if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps:
+            rows.append(last)
+        bar.update(1)
+        bar.set_postfix(L_flow=f"{metrics['L_flow']:.3f}", **({"L_inv": f"{metrics['L_inv']:.3f}"}
+                                                               if cfg.method == "egr" else {}))
+        if rank == 0 and ((step + 1) % cfg.ckpt_every == 0 or step + 1 == cfg.steps):
+            _append_log(log_path, rows)
+            rows = []
+            save_checkpoint(ckpt_path, model=model.state_dict(), optimizer=opt.state_dict(), step=step + 1, **meta)
+    bar.close()
+    summary = dict(method=cfg.method, steps=cfg.steps, resumed_from=start, **{k: v for k, v in last.items()
+                                                                            if k != "step"})
+    if rank == 0:
+        if times:
+            summary["median_step_s"] = float(np.median(times))
+        save_checkpoint(out / "policy.pt", model=model.state_dict(), step=cfg.steps, **meta)
+        summary["policy"] = str(out / "policy.pt")
+    return summary
+
+
+def _to(batch: dict, device: str) -> dict:
+    return {k: _to(v, device) if isinstance(v, dict) else v.to(device) for k, v in batch.items()}
+
+
+LOG_FIELDS = ("step", "loss", "L_flow", "L_inv", "L_suff", "inv_active", "suff_active", "gate_frac",
+              "corrupted_passes", "corrupted_rows", "lr", "grad_norm", "step_time")
+
+
+def _append_log(path: Path, rows: list[dict]) -> None:
+    new = not path.exists()
+    with open(path, "a", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS, extrasaction="ignore")
+        if new:
+            w.writeheader()
+        w.writerows(rows)
+        f.flush()
+
+
+def _truncate_log(path: Path, step: int) -> None:
+    """Drop log rows past the checkpoint a run resumes from (they will be logged again)."""
+    if not path.exists():
+        return
+    with open(path) as f:
+        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
+    from egr_ms.fileio import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
+        w.writeheader()
+        w.writerows(rows)
+
+
+def with_overrides(cfg: TrainConfig, **kw) -> TrainConfig:
+    """``cfg`` with top-level fields replaced (``None`` values ignored)."""
+    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})

@@ -1,0 +1,287 @@
+"""Evaluation: regimes, the operator on exactly the regime's sensors, Suite 1 / Suite 2 end to end through the CLI with
+resume after an interruption, the report from fixture records, and the CLI's errors."""
+
+import json
+import os
+from dataclasses import replace
+
+import cv2
+import numpy as np
+import pytest
+import torch
+
+from egr_ms import layout
+from egr_ms.demos.benchmark import load_benchmark
+from egr_ms.eval import cli, regimes, report, stats, tables
+from egr_ms.eval.policies import predict_rows, untrained_checkpoint
+from egr_ms.eval.results import read_jsonl
+from egr_ms.policy import PolicyConfig
+from egr_ms.train.checkpoint import PolicyRunner
+
+TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
+SEGMENTS = load_benchmark()
+PRESS = ["EGR-PressButton-v0_s100000_k2", "EGR-PressButton-v0_s100001_k2"]  # 3-frame segments, 40-step budgets
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny models: threads only add overhead on a shared 2-core machine
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="module")
+def ckpt(tmp_path_factory):
+    path = tmp_path_factory.mktemp("ckpt") / "policy.pt"
+    # perturbed weights: a fresh policy's zero-started modulations make it ignore its observations
+    return untrained_checkpoint(path, [s.instruction for s in SEGMENTS], method="egr", policy_config=TINY,
+                                perturb=0.05)
+
+
+@pytest.fixture(scope="module")
+def press_bench(tmp_path_factory):
+    """A benchmark folder holding only the two PressButton release segments (the shipped snapshots file)."""
+    from egr_ms.demos.benchmark import PACKAGE_DIR
+
+    out = tmp_path_factory.mktemp("bench")
+    data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
+    data["segments"] = [s for s in data["segments"] if s["id"] in PRESS]
+    (out / "benchmark.json").write_text(json.dumps(data))
+    os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
+    return out
+
+
+def _one_of_each_kind():
+    return {k: [s for s in SEGMENTS if s.kind == k][:3] for k in ("NAV", "MAN", "touch")}
+
+
+# ------------------------------------------------------------------ regimes
+def test_each_regime_corrupts_exactly_its_sensors():
+    for kind, segs in _one_of_each_kind().items():
+        assert segs, f"no {kind} segment in the shipped benchmark"
+        for seg in segs:
+            assert list(seg.regimes) == list(regimes.KIND_REGIMES[kind])
+            masks = {r: regimes.regime_mask(seg, r) for r in seg.regimes}
+            named = {r: {s for s, m in zip(layout.SENSORS, masks[r].tolist(), strict=True) if m} for r in masks}
+            assert named["Clean"] == set()
+            if kind == "MAN":
+                assert named["NoUseless"] == set(seg.useless) and "head" not in named["NoUseless"]
+                kept = set(layout.SENSORS) - named["UsefulOnly"]
+                assert len(kept) == 1 and kept <= set(seg.useful)  # the single useful sensor kept
+                assert kept == {max(seg.useful, key=lambda s: seg.mean_evidence[s])}
+            else:
+                keep = "head" if kind == "NAV" else "tactile"
+                assert named["SingleUseful"] == set(layout.SENSORS) - {keep}
+            if kind == "touch":
+                assert named["RealDistractor"] == set()  # physical distractors instead of the operator
+            other = next(r for r in regimes.REGIMES if r not in seg.regimes)
+            with pytest.raises(ValueError, match=f"does not apply to {kind} segment"):
+                regimes.regime_mask(seg, other)
+
+
+def test_operator_hits_exactly_the_masked_sensors_with_independent_draws():
+    seg = next(s for s in SEGMENTS if s.kind == "MAN")
+    mask = regimes.regime_mask(seg, "UsefulOnly")  # three of four sensors
+    b = 5
+    images = {s: torch.zeros(b, 3, *layout_hw) for s, layout_hw in zip(layout.SENSORS, TINY.image_sizes, strict=True)}
+    out = regimes.corrupt_views(images, mask, layout.SENSORS, torch.Generator().manual_seed(0))
+    again = regimes.corrupt_views(images, mask, layout.SENSORS, torch.Generator().manual_seed(0))
+    other = regimes.corrupt_views(images, mask, layout.SENSORS, torch.Generator().manual_seed(1))
+    erased = {}
+    for s, m in zip(layout.SENSORS, mask.tolist(), strict=True):
+        assert torch.equal(out[s], again[s])  # seeded
+        if not m:
+            assert torch.equal(out[s], images[s])  # untouched, bit for bit
+            continue
+        e = (out[s] == -1).all(1)  # (B, H, W): black pixels, all channels
+        assert ((out[s] == -1) | (out[s] == 0)).all()  # black fill only
+        frac = e.float().mean((1, 2))
+        assert ((frac > 0.1) & (frac <= 0.7 + 1e-6)).all(), frac  # Table 3: up to 70% per frame, minus overlaps
+        assert len({tuple(x.flatten().tolist()) for x in e}) == b  # a fresh draw per frame
+        assert not torch.equal(out[s], other[s])
+        erased[s] = e
+    cams = [s for s in erased if s != "tactile"]
+    assert len(cams) >= 2 and not torch.equal(erased[cams[0]], erased[cams[1]])  # per sensor too
+    assert images["head"].abs().sum() == 0  # inputs not modified
+
+
+def test_padded_prediction_is_batch_invariant(ckpt):
+    runner = PolicyRunner.load(ckpt)
+    g = torch.Generator().manual_seed(0)
+    imgs = {s: torch.rand(6, 3, *hw, generator=g) * 2 - 1 for s, hw in zip(TINY.sensors, TINY.image_sizes, strict=True)}
+    state, noise = torch.randn(6, 36, generator=g), torch.randn(6, TINY.chunk, 12, generator=g)
+    together = predict_rows(runner, imgs, state, ["press the button"] * 6, noise)
+    alone = torch.cat([predict_rows(runner, {s: v[i: i + 1] for s, v in imgs.items()}, state[i: i + 1],
+                                    ["press the button"], noise[i: i + 1]) for i in range(6)])
+    assert torch.equal(together, alone)  # a trial's actions do not depend on who shares its policy call
+
+
+def test_applicable_expands_all_and_names_the_kinds_a_regime_fits():
+    segs = _one_of_each_kind()
+    pairs = regimes.applicable(segs["NAV"] + segs["touch"], "all")
+    assert {r for _, r in pairs} == {"Clean", "SingleUseful", "RealDistractor"}
+    assert len(pairs) == 2 * len(segs["NAV"]) + 3 * len(segs["touch"])
+    with pytest.raises(ValueError, match=r"applies to MAN \(Clean\+NoUseless\+UsefulOnly\) segments"):
+        regimes.applicable(segs["NAV"], "NoUseless")
+
+
+# ------------------------------------------------------------------ Suite 2 metrics
+def test_a_trial_with_the_demo_actions_succeeds_and_idle_actions_do_not():
+    from egr_ms.eval.policies import ENV_IMAGE_SIZES
+    from egr_ms.eval.rollout import TrialEnv, TrialSpec
+
+    segs = {s.id: s for s in SEGMENTS}
+    env = TrialEnv(0, stride=8, image_sizes=ENV_IMAGE_SIZES)
+    try:
+        for sid in ("EGR-PressButton-v0_s100004_k1", "EGR-PressButton-v0_s100004_k0"):  # MAN press, NAV drive
+            seg = segs[sid]
+            for demo in (True, False):
+                obs, info = env.reset(options={"trials": [TrialSpec(seg, "Clean", 0)]})
+                assert obs["head"].shape == (64, 64, 3) and obs["state"].shape == (36,) and info["instruction"]
+                acts = np.zeros((seg.budget + 8, 12), np.float32)
+                if demo:
+                    acts[: seg.length] = seg.actions[: seg.length]
+                k, result = 0, None
+                while result is None:
+                    *_, info = env.step(acts[k: k + 8])
+                    result, k = info.get("result"), k + 8
+                r = json.loads(result)
+                if demo:  # the demonstration finishes the segment exactly where it did when it was recorded
+                    assert r["success"] and r["steps"] == seg.length and r["dist"] < 0.05
+                else:
+                    assert not r["success"] and r["steps"] == seg.budget and r["dist"] > 0.05
+                if seg.skill == "NAV":
+                    assert r["ec"] is None and r["dist_to"] == "work_place"
+                else:
+                    assert r["ec"] is demo and r["dist_to"] == "focal"  # pressing the button is contact with it
+    finally:
+        env.close()
+
+
+# ------------------------------------------------------------------ CLI
+def test_cli_errors_name_the_problem(ckpt, tmp_path, capsys):
+    def err(*args):
+        with pytest.raises(SystemExit) as e:
+            cli.main(["--ckpt", str(ckpt), "--out", str(tmp_path), "--quiet", *args])
+        assert e.value.code == 2
+        return capsys.readouterr().err
+
+    assert "unknown regime 'UsefullOnly' (did you mean 'UsefulOnly'?)" in err("--regime", "UsefullOnly")
+    msg = err("--regime", "RealDistractor", "--kinds", "NAV,MAN")
+    assert "applies to none of the" in msg and "touch (Clean+SingleUseful+RealDistractor)" in msg
+    other = untrained_checkpoint(tmp_path / "other.pt", ["x"], policy_config=replace(
+        TINY, sensors=("head", "left_wrist", "right_wrist", "gelsight_left")))
+    msg = err("--ckpt", str(other))
+    assert "lack ['gelsight_left']" in msg and "the benchmark envs have sensors" in msg
+    assert "several checkpoints are called ['egr']" in err("--ckpt", str(ckpt))
+    assert not (tmp_path / "suite1.jsonl").exists()
+
+
+def _sorted(records, drop=("video",)):
+    return sorted(({k: v for k, v in r.items() if k not in drop} for r in records),
+                  key=lambda r: (r["segment"], r["regime"], r.get("trial", -1)))
+
+
+def test_suites_run_from_the_cli_and_resume_after_an_interruption(ckpt, press_bench, tmp_path):
+    out = tmp_path / "run"
+    base = ["--ckpt", f"egr={ckpt}", "--benchmark", str(press_bench), "--regime", "all", "--trials", "2",
+            "--num-envs", "2", "--out", str(out), "--quiet"]
+    summary = cli.main([*base, "--vector", "sync", "--record"])
+    assert summary["pairs"] == 6 and summary["suite1_written"] == 6 and summary["suite2_written"] == 12
+    s1, s2 = read_jsonl(out / "suite1.jsonl"), read_jsonl(out / "suite2.jsonl")
+    by = {(r["segment"], r["regime"]): r for r in s1}
+    for sid in PRESS:  # the same noise for both passes: Clean reproduces the full prediction exactly
+        assert by[sid, "Clean"]["mse_corrupt"] == by[sid, "Clean"]["mse_full"] > 0
+        assert by[sid, "UsefulOnly"]["mse_full"] == by[sid, "Clean"]["mse_full"]
+        assert by[sid, "UsefulOnly"]["mse_corrupt"] != by[sid, "UsefulOnly"]["mse_full"]
+        assert by[sid, "Clean"]["frames"] == 3 and by[sid, "Clean"]["dims"] == layout.relevant_dims("MAN")
+    assert {(r["segment"], r["regime"], r["trial"]) for r in s2} == {
+        (s, g, k) for s in PRESS for g in ("Clean", "NoUseless", "UsefulOnly") for k in range(2)}
+    for r in s2:
+        assert r["method"] == "egr" and r["stride"] == TINY.chunk // 2 and 1 <= r["steps"] <= 40
+        assert isinstance(r["success"], bool) and isinstance(r["ec"], bool) and 0 <= r["dist"] < 2
+        assert r["steps"] == 40 or r["success"]
+        video = cv2.VideoCapture(str(out / r["video"]))
+        assert video.isOpened() and int(video.get(cv2.CAP_PROP_FRAME_COUNT)) == -(-r["steps"] // r["stride"])
+    assert (out / "report.md").exists()
+
+    # Interrupt: drop two trials and tear the line before them (a write cut short); drop one Suite 1 record.
+    lines = (out / "suite2.jsonl").read_text().splitlines(keepends=True)
+    (out / "suite2.jsonl").write_text("".join(lines[:-3]) + lines[-3][: len(lines[-3]) // 2])
+    lines1 = (out / "suite1.jsonl").read_text().splitlines(keepends=True)
+    (out / "suite1.jsonl").write_text("".join(lines1[:-1]))
+    # Resume in worker processes this time: the records must not depend on the process layout either.
+    summary = cli.main([*base, "--vector", "async", "--no-report"])
+    assert summary["suite1_written"] == 1 and summary["suite2_written"] == 3
+    assert _sorted(read_jsonl(out / "suite1.jsonl")) == _sorted(s1)
+    assert _sorted(read_jsonl(out / "suite2.jsonl")) == _sorted(s2)
+    summary = cli.main([*base, "--vector", "sync", "--stride", "3", "--suite", "1", "--no-report"])
+    assert summary["suite1_written"] == 0  # nothing left to do
+    with pytest.raises(SystemExit):  # another stride into the same records: refused, not mixed
+        cli.main([*base, "--vector", "sync", "--stride", "3", "--suite", "2"])
+
+
+# ------------------------------------------------------------------ report
+def _fixtures(root):
+    """Two methods' results folders: 4 MAN segments (Suite 1 NoUseless, Suite 2 Clean), 3 NAV (Suite 2 Clean)."""
+    full = [0.01, 0.02, 0.03, 0.04]
+    corrupt = {"vanilla": [0.02, 0.03, 0.05, 0.06], "egr": [0.011, 0.021, 0.031, 0.041]}
+    nav_success = {"vanilla": [0, 1, 2], "egr": [2, 3, 4]}  # successes of 4 trials per NAV segment
+    man_success = {"vanilla": [0, 0, 1, 1], "egr": [1, 2, 2, 3]}
+    for m in ("vanilla", "egr"):
+        d = root / m
+        d.mkdir()
+        s1 = [dict(suite=1, ckpt_id=f"id_{m}", ckpt=f"{m}.pt", method=m, segment=f"man{i}", kind="MAN",
+                   regime="NoUseless", mse_full=full[i], mse_corrupt=corrupt[m][i]) for i in range(4)]
+        s2 = [dict(suite=2, ckpt_id=f"id_{m}", ckpt=f"{m}.pt", method=m, segment=f"nav{i}", kind="NAV",
+                   regime="Clean", trial=k, success=k < nav_success[m][i], ec=None, dist=0.5)
+              for i in range(3) for k in range(4)]
+        s2 += [dict(suite=2, ckpt_id=f"id_{m}", ckpt=f"{m}.pt", method=m, segment=f"man{i}", kind="MAN",
+                    regime="Clean", trial=k, success=k < man_success[m][i], ec=k < 3, dist=0.1 * (i + 1))
+               for i in range(4) for k in range(4)]
+        (d / "suite1.jsonl").write_text("".join(json.dumps(r) + "\n" for r in s1))
+        (d / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in s2))
+    return full, corrupt
+
+
+def _md_rows(md: str) -> list[list[str]]:
+    return [[c.strip() for c in line.strip().strip("|").split(" | ")] for line in md.splitlines()
+            if line.startswith("| ") and not line.startswith("|:")]
+
+
+def test_report_renders_the_expected_tables(tmp_path):
+    full, corrupt = _fixtures(tmp_path)
+    paths = cli.main(["report", "--results", str(tmp_path / "vanilla"), str(tmp_path / "egr"),
+                      "--out", str(tmp_path / "rep")])
+    md = paths["md"].read_text()
+    rows = _md_rows(md)
+    row = {tuple(r[:2]): r for r in rows}
+    # Suite 1: ratio of means, vanilla 0.16 / 0.10 - 1 = +60%, EGR +4% (bold: the lowest)
+    assert row["MAN / NoUseless", "vanilla"][2:5] == ["4", "0.0250 ± 0.0065", "0.0400 ± 0.0091"]
+    assert row["MAN / NoUseless", "vanilla"][5].startswith("+60.00 ± ")
+    assert row["MAN / NoUseless", "egr"][5].startswith("**+4.00 ± ")
+    w = stats.wilcoxon_one_sided(np.subtract(corrupt["egr"], full), np.subtract(corrupt["vanilla"], full), "delta")
+    assert ["MAN / NoUseless", "EGR vs vanilla", "4", f"{w.statistic:.1f}", tables.format_p(w.pvalue)] in rows
+    # Suite 2: NAV SR per segment (0, 25, 50)% -> 25.00 ± 14.43; pooled 3/12 with its Wilson interval; no EC / Dist
+    lo, hi = stats.wilson_interval(3, 12)
+    nav = row["NAV / Clean", "vanilla"]
+    assert nav[2] == "3" and nav[3].startswith("25.00 ± 14.43 [") and nav[4:] == [
+        "3/12", f"[{100 * lo:.1f}, {100 * hi:.1f}]", "—", "—"]
+    mean, se = stats.mean_se([25.0, 50.0, 50.0, 75.0])  # EGR's MAN SR per segment
+    man = row["MAN / Clean", "egr"]
+    assert man[3].startswith(f"**{mean:.2f} ± {se:.2f} [") and man[4] == "8/16"
+    assert row["MAN / Clean", "vanilla"][6] == row["MAN / Clean", "egr"][6] == "75.00 ± 0.00 [75.0, 75.0]"  # a tie
+    f = stats.fisher_exact(8, 16, 2, 16)
+    assert ["MAN / Clean", "EGR vs vanilla", "8/16", "2/16", f"{f.odds_ratio:.2f}", tables.format_p(f.pvalue)] in rows
+    assert md.count("EGR vs vanilla") == 1 + 4 + 2  # Suite 1; Suite 2 Wilcoxon SR (NAV), SR/EC/Dist (MAN); Fisher
+    tex = paths["tex"].read_text()
+    assert tex.count(r"\begin{table}") == 5 and r"\textbf{+4.00 $\pm$" in tex
+    for kind in ("NAV", "MAN"):
+        img = cv2.imread(str(paths[f"suite2_sr_{kind}"]))
+        assert img is not None and img.shape[0] > 100
+    (tmp_path / "egr2").mkdir()
+    (tmp_path / "egr2" / "suite2.jsonl").write_text(
+        (tmp_path / "egr" / "suite2.jsonl").read_text().replace("id_egr", "id_other"))
+    with pytest.raises(ValueError, match="share a method name"):  # two checkpoints, one name
+        report.render([tmp_path / "egr", tmp_path / "egr2"], tmp_path / "rep2")

@@ -1,0 +1,115 @@
+"""Training on real (collected) demos: the loop, exact resume, config / data checks, DDP with two processes."""
+
+import os
+import subprocess
+import sys
+from dataclasses import replace
+
+import pytest
+import torch
+
+from egr_ms.demos.collect import collect
+from egr_ms.policy import PolicyConfig
+from egr_ms.train import trainer
+from egr_ms.train.checkpoint import CheckpointError, PolicyRunner, load_checkpoint
+
+TASK = "EGR-PushBlock-v0"
+TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
+
+
+def tiny(method="vanilla", **kw) -> trainer.TrainConfig:
+    return trainer.TrainConfig(method=method, steps=6, batch_size=4, lr=1e-3, warmup_steps=2, num_workers=0,
+                               log_every=1, ckpt_every=3, policy=TINY, **kw)
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory):
+    out = tmp_path_factory.mktemp("train_demos")
+    collect([TASK], episodes=1, seed=300, out=out, progress=False)
+    return out
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)  # tiny models: threads only add overhead on a shared 2-core machine
+    yield
+    torch.set_num_threads(n)
+
+
+@pytest.mark.parametrize("method", ["vanilla", "moddrop", "egr", "augment"])
+def test_each_method_trains_and_writes_a_runnable_policy(demos, tmp_path, method):
+    summary = trainer.train(tiny(method), demos, tmp_path, progress=False)
+    assert summary["steps"] == 6 and summary["L_flow"] > 0
+    if method == "egr":
+        assert summary["corrupted_passes"] >= 1  # the pushes carry evidence: some rows are regularised
+    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("step,loss,L_flow,L_inv") and len(rows) == 1 + 6
+    runner = PolicyRunner.load(tmp_path / "policy.pt")
+    assert runner.method == method
+    imgs = {s: torch.zeros(2, *hw, 3, dtype=torch.uint8) for s, hw in zip(TINY.sensors, TINY.image_sizes,
+                                                                          strict=True)}
+    acts = runner.predict(imgs, torch.zeros(2, 36), ["push the block"] * 2, generator=torch.Generator().manual_seed(0))
+    assert acts.shape == (2, 8, 12) and torch.isfinite(acts).all()
+    with pytest.raises(CheckpointError, match="lack \\['tactile'\\]"):
+        runner.check_sensors(["head", "left_wrist", "right_wrist"])
+
+
+def test_resume_gives_the_same_result_as_an_uninterrupted_run(demos, tmp_path, monkeypatch):
+    cfg = tiny("egr")
+    trainer.train(cfg, demos, tmp_path / "straight", progress=False)
+    real_lr = trainer.learning_rate
+
+    def crash_at_4(c, step):
+        if step == 4:
+            raise KeyboardInterrupt  # killed after the step-3 checkpoint
+        return real_lr(c, step)
+
+    monkeypatch.setattr(trainer, "learning_rate", crash_at_4)
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train(cfg, demos, tmp_path / "resumed", progress=False)
+    monkeypatch.setattr(trainer, "learning_rate", real_lr)
+    assert load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")["step"] == 3
+    with pytest.raises(CheckpointError, match="--resume"):
+        trainer.train(cfg, demos, tmp_path / "resumed", progress=False)
+    trainer.train(cfg, demos, tmp_path / "resumed", resume=True, progress=False)
+    a = load_checkpoint(tmp_path / "straight" / "policy.pt")["model"]
+    b = load_checkpoint(tmp_path / "resumed" / "policy.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    log = (tmp_path / "resumed" / "metrics.csv").read_text().splitlines()
+    assert [r.split(",")[0] for r in log[1:]] == [str(s) for s in range(1, 7)]  # no duplicated rows
+    # another config or other data cannot resume this run
+    with pytest.raises(CheckpointError, match="another config"):
+        trainer.train(replace(cfg, lr=5e-4), demos, tmp_path / "resumed", resume=True, progress=False)
+
+
+def test_training_refuses_benchmark_episodes_and_bad_configs(tmp_path):
+    bench_seed = 100000
+    out = tmp_path / "demos"
+    collect(["EGR-BoardCrack-v0"], episodes=1, seed=bench_seed, out=out, progress=False)
+    with pytest.raises(ValueError, match="benchmark episodes"):
+        trainer.train(tiny(), out, tmp_path / "run", progress=False)
+    with pytest.raises(ValueError, match="unknown method 'egrr'"):
+        tiny("egrr")
+
+
+def test_cli_errors_name_the_problem(capsys):
+    from egr_ms.train.__main__ import main
+
+    with pytest.raises(SystemExit):
+        main(["--profile", "quik"])
+    assert "unknown profile 'quik' (did you mean 'quick'?)" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--moddrop", "--gating", "uniform"])
+    assert "only apply to --egr" in capsys.readouterr().err
+
+
+def test_ddp_with_two_cpu_processes(demos, tmp_path):
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
+           "-m", "egr_ms.train", "--profile", "smoke", "--steps", "2", "--batch-size", "4", "--num-workers", "0",
+           "--data", str(demos), "--out", str(tmp_path / "ddp")]
+    res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    ckpt = load_checkpoint(tmp_path / "ddp" / "policy.pt")
+    assert ckpt["step"] == 2 and ckpt["train_config"]["batch_size"] == 4
