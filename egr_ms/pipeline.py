@@ -3,7 +3,7 @@
 Usage:
     python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force]
 
-Stages, in order (evaluation and the report come next):
+Stages, in order:
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
 - ``evidence``: one evidence strip per benchmark task (``evidence/<task>.png``);
 - ``bench_env``: the env step-rate benchmark against ManiSkill's stock two-Panda env (``bench_env.json``);
@@ -11,7 +11,9 @@ Stages, in order (evaluation and the report come next):
 - ``demos_train``: the profile's training demonstrations (``demos/train/``, summary ``demos_train.json``);
 - ``benchmark``: evaluation demonstrations (``demos/eval/``) curated into a benchmark (``benchmark/``), with the
   filter funnel (``funnel.md``); the package ships the same benchmark (``egr_ms/benchmark/``);
-- ``train``: vanilla, ModDrop, EGR and the two ablations (``train/<method>/policy.pt``, ``metrics.csv``).
+- ``train``: vanilla, ModDrop, EGR and the two ablations (``train/<method>/policy.pt``, ``metrics.csv``);
+- ``eval``: Suite 1 and Suite 2 of each (``eval/<method>/suite1.jsonl``, ``suite2.jsonl``);
+- ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs).
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
@@ -83,9 +85,9 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
     return out / "funnel.md"
 
 
-def stage_train(out: Path, profile: Profile) -> Path:
-    """Every study method, ``profile.parallel_runs`` at a time, each its own ``python -m egr_ms.train`` process
-    (one thread each); a run whose ``checkpoint.pt`` exists resumes, a finished one (``policy.pt``) is skipped."""
+def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
+    """Run ``command(name) -> argv`` for every study method, ``profile.parallel_runs`` processes at a time (one
+    thread each), logging to ``out/<stage>/<name>/<stage>.log``; a method whose ``command`` is None is done."""
     import os
     import subprocess
     import sys
@@ -94,24 +96,60 @@ def stage_train(out: Path, profile: Profile) -> Path:
     from egr_ms.profiles import STUDY_METHODS
 
     def run(name: str) -> tuple[str, int]:
-        run_dir = out / "train" / name
-        if (run_dir / "policy.pt").exists():
+        argv = command(name)
+        if argv is None:
             return name, 0
-        cmd = [sys.executable, "-m", "egr_ms.train", *STUDY_METHODS[name], "--profile", profile.name,
-               "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
-        if (run_dir / "checkpoint.pt").exists():
-            cmd.append("--resume")
-        run_dir.mkdir(parents=True, exist_ok=True)
-        with open(run_dir / "train.log", "a") as log:
+        (out / stage / name).mkdir(parents=True, exist_ok=True)
+        with open(out / stage / name / f"{stage}.log", "a") as log:
             env = dict(os.environ, OMP_NUM_THREADS="1")
-            return name, subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, env=env).returncode
+            return name, subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT,
+                                        env=env).returncode
 
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
         codes = dict(pool.map(run, STUDY_METHODS))
     failed = [n for n, c in codes.items() if c != 0]
     if failed:
-        raise RuntimeError(f"training failed for {failed}; see {out / 'train'}/<method>/train.log")
+        raise RuntimeError(f"{stage} failed for {failed}; see {out / stage}/<method>/{stage}.log")
+
+
+def stage_train(out: Path, profile: Profile) -> Path:
+    """Every study method; a run whose ``checkpoint.pt`` exists resumes, a finished one (``policy.pt``) is skipped."""
+    from egr_ms.profiles import STUDY_METHODS
+
+    def command(name: str):
+        run_dir = out / "train" / name
+        if (run_dir / "policy.pt").exists():
+            return None
+        argv = ["-m", "egr_ms.train", *STUDY_METHODS[name], "--profile", profile.name,
+                "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
+        return argv + ["--resume"] if (run_dir / "checkpoint.pt").exists() else argv
+
+    _run_methods(out, profile, "train", command)
     return out / "train"
+
+
+def stage_eval(out: Path, profile: Profile) -> Path:
+    """Suite 1 and Suite 2 of every trained method on the run's benchmark (each resumes its records)."""
+    e = profile.evaluation
+
+    def command(name: str):
+        if (out / "eval" / name / "done.json").exists():
+            return None
+        return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--suite", "all",
+                "--regime", "all", "--trials", str(e.trials), "--num-envs", str(e.num_envs), "--vector", "sync",
+                "--benchmark", str(out / "benchmark"), "--out", str(out / "eval" / name), "--no-report", "--quiet",
+                *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else [])]
+
+    _run_methods(out, profile, "eval", command)
+    for name in _study_methods():
+        write_json(out / "eval" / name / "done.json", dict(trials=e.trials, segments_per_kind=e.segments_per_kind))
+    return out / "eval"
+
+
+def stage_report(out: Path, profile: Profile) -> Path:
+    from egr_ms.eval.report import render
+
+    return Path(render([out / "eval" / m for m in _study_methods()], out / "report")["md"])
 
 
 def _study_methods() -> list[str]:
@@ -135,6 +173,8 @@ STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path, Profile], Path]
     "demos_train": (lambda: ["demos_train.json"], stage_demos_train),
     "benchmark": (lambda: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
     "train": (lambda: [f"train/{m}/policy.pt" for m in _study_methods()], stage_train),
+    "eval": (lambda: [f"eval/{m}/done.json" for m in _study_methods()], stage_eval),
+    "report": (lambda: ["report/report.md"], stage_report),
 }
 
 

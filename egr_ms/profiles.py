@@ -32,6 +32,15 @@ class DemoConfig:
                              f"would reach the evaluation seeds {self.eval_seed}..")
 
 
+@dataclass(frozen=True)
+class EvalConfig:
+    """Suite 1 and Suite 2 over the benchmark (``python -m egr_ms.eval``)."""
+
+    trials: int = 20  # Suite 2 rollouts per (segment, regime) (paper: 20)
+    segments_per_kind: int | None = None  # None: every benchmark segment; K: K per kind, spread over the tasks
+    num_envs: int = 2  # Suite 2 trials in flight per evaluation process
+
+
 # The policies the study trains: name -> ``python -m egr_ms.train`` flags (the paper's three, then the two
 # ablations a reviewer asks for: is EGR just augmentation? does the evidence matter?)
 STUDY_METHODS: dict[str, tuple[str, ...]] = {
@@ -48,7 +57,8 @@ class Profile:
     name: str
     demos: DemoConfig = field(default_factory=DemoConfig)
     train: TrainConfig = field(default_factory=TrainConfig)
-    parallel_runs: int = 1  # training runs at once (the CPU profiles: one per core, one thread each)
+    evaluation: EvalConfig = field(default_factory=EvalConfig)
+    parallel_runs: int = 1  # training / evaluation runs at once (the CPU profiles: one per core, one thread each)
 
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M
@@ -61,11 +71,13 @@ CPU_TRAIN = TrainConfig(steps=2_000, batch_size=32, lr=3e-4, warmup_steps=100, n
 PROFILES: dict[str, Profile] = {
     "paper": Profile("paper"),
     # 2-hour budget on 2 CPU cores: ~12 k training frames collect in ~5 min
-    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=12), train=CPU_TRAIN, parallel_runs=2),
+    # quick: 5 segments per kind (of 28 NAV / 38 MAN / 10 touch) x their regimes x 3 trials, about 5 min per method
+"quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=12), train=CPU_TRAIN,
+                 evaluation=EvalConfig(trials=3, segments_per_kind=5, num_envs=1), parallel_runs=2),
     # a first look in minutes: a handful of demos, a small candidate pool
     "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1),
                      train=replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0),
-                     parallel_runs=2),
+                     evaluation=EvalConfig(trials=1, segments_per_kind=1, num_envs=1), parallel_runs=2),
 }
 
 

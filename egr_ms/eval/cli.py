@@ -8,9 +8,10 @@ Usage:
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
 ``--regime all`` evaluates each segment on its own regimes (NAV: Clean, SingleUseful; MAN: Clean, NoUseless,
-UsefulOnly; touch: Clean, SingleUseful, RealDistractor). ``--segments K`` keeps the first K segments of each kind
-(a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what is there, so an
-interrupted evaluation resumes. ``--record`` writes ``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
+UsefulOnly; touch: Clean, SingleUseful, RealDistractor). ``--segments K`` keeps K segments of each kind, one
+per task in turn (a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what
+is there, so an interrupted evaluation resumes. ``--record`` writes
+``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
 views the policy saw at each replanning step (corrupted), head | left wrist | right wrist | pad. Unless
 ``--no-report``, the run ends with ``OUT/report.md`` / ``report.tex`` over everything in OUT.
 A method is named after its training config (vanilla, moddrop, egr, augment, egr_uniform) or by NAME=PATH.
@@ -30,16 +31,19 @@ KINDS = ("NAV", "MAN", "touch")
 
 
 def first_per_kind(segments: list, k: int | None) -> list:
-    """The first ``k`` segments of each kind, in benchmark order (all for None)."""
+    """``k`` segments of each kind, spread over the tasks: the first segment of every task of that kind, then the
+    second, ... (benchmark order within a task); all of them for None. The result keeps benchmark order."""
     if k is None:
         return list(segments)
-    seen: dict[str, int] = {}
-    out = []
-    for s in segments:
-        seen[s.kind] = seen.get(s.kind, 0) + 1
-        if seen[s.kind] <= k:
-            out.append(s)
-    return out
+    rank: dict[tuple[str, str], int] = {}
+    keyed = []
+    for i, s in enumerate(segments):
+        r = rank[s.kind, s.task] = rank.get((s.kind, s.task), -1) + 1
+        keyed.append((s.kind, r, i))
+    chosen: set[int] = set()
+    for kind in KINDS:
+        chosen |= {i for _, _, i in sorted(x for x in keyed if x[0] == kind)[:k]}
+    return [s for i, s in enumerate(segments) if i in chosen]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -56,7 +60,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=None, help="actions executed per policy call (default chunk / 2)")
     p.add_argument("--out", required=True)
     p.add_argument("--benchmark", default=None, help="benchmark folder (default: the package's)")
-    p.add_argument("--segments", type=int, default=None, metavar="K", help="only the first K segments per kind")
+    p.add_argument("--segments", type=int, default=None, metavar="K",
+                   help="only K segments per kind, spread over the tasks")
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated subset of NAV, MAN, touch")
     p.add_argument("--record", action="store_true", help="Suite 2: a video of the policy's views per trial")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the policy (1: no oversubscription)")

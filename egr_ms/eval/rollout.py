@@ -11,10 +11,10 @@ process per env, ManiSkill's CPU recipe), with autoreset off: the driver resets 
 Metric definitions (recorded per trial):
 - ``success``: ``info["segment"] > seg.index`` (the task's own segment-success criterion) after some control step
   within ``seg.budget`` steps; the trial stops at the first success.
-- ``ec`` (MAN and touch segments; None for NAV): after some control step, a finger of the active arm's gripper
-  (``seg.arm``; on the right arm the tactile pad too) touches the segment's focal actor ``SEGMENTS[index].focal[0]``
-  with a contact force above 1e-3 N (``agent.is_touching``). Frame 0 is not checked: a restored snapshot has no
-  contact forces until the first step.
+- ``ec`` (MAN segments; None for NAV and touch, see ``_Trial``): after some control step, a finger of the active
+  arm's gripper (``seg.arm``; on the right arm the tactile pad too) touches the segment's focal actor
+  ``SEGMENTS[index].focal[0]`` with a contact force above 1e-3 N (``agent.is_touching``). Frame 0 is not
+  checked: a restored snapshot has no contact forces until the first step.
 - ``dist`` (m): the minimum over frames 0..T of the distance between the active arm's tool centre and the focal
   actor's origin (MAN, touch; ``dist_to = "focal"``), or between the base's (x, y) and the segment's work place
   ``nav_goal(index)`` (NAV; ``dist_to = "work_place"``).
@@ -83,7 +83,9 @@ class _Trial:
         seg = spec.segment
         self.spec, self.seg, self.steps, self.success, self.done = spec, seg, 0, False, False
         self.nav = seg.skill == "NAV"
-        self.ec = None if self.nav else False
+        # EC is None for NAV and for touch segments: a slide keeps the pad on the surface all along, and the feature
+        # it looks for (a crack is a slot) is not an object a gripper can touch
+        self.ec = None if self.nav or seg.kind == "touch" else False
         self.focal = None if self.nav else getattr(env, env.SEGMENTS[seg.index].focal[0])
         self.goal = env.nav_goal(seg.index)[0, :2].clone() if self.nav else None
         self.dist = float("inf")
@@ -99,7 +101,7 @@ class _Trial:
     def after_step(self, env) -> None:
         self.steps += 1
         self.update_dist(env)
-        if not self.nav and not self.ec:
+        if self.ec is False:
             self.ec = bool(env.agent.is_touching(self.seg.arm, self.focal)[0])
         self.success = bool(env.segment[0] > self.seg.index)
         self.done = self.success or self.steps >= self.seg.budget
