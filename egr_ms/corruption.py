@@ -196,3 +196,43 @@ def corrupt_sensors(
         if rows.numel():
             out[name] = images[name].index_copy(0, rows, operator(images[name][rows], generator))
     return out
+
+
+# --- corruptions no policy sees in training: the generalisation probe -------------------------------------------
+
+
+def gaussian_blur(images: torch.Tensor, generator: torch.Generator, sigma: tuple[float, float] = (1.5, 3.0)
+                  ) -> torch.Tensor:
+    """Blur each image of (B, C, H, W) with a Gaussian of std ~ U(sigma) pixels (separable, reflect padding).
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> x = torch.zeros(2, 3, 32, 32); x[:, :, 16, 16] = 1.0
+    >>> y = gaussian_blur(x, g)
+    >>> bool(y[:, :, 16, 16].max() < 0.2), bool(torch.allclose(y.sum((2, 3)), x.sum((2, 3)), atol=1e-4))
+    (True, True)
+    """
+    b, c, h, w = images.shape
+    s = _uniform((b,), *sigma, generator).to(images.device)  # (B,)
+    r = int(math.ceil(3 * sigma[1]))
+    k = torch.exp(-0.5 * (torch.arange(-r, r + 1, device=images.device)[None] / s[:, None]) ** 2)
+    k = (k / k.sum(1, keepdim=True)).to(images.dtype)  # (B, 2r+1)
+    x = torch.nn.functional.pad(images.reshape(1, b * c, h, w), (r, r, r, r), mode="reflect")
+    kc = k.repeat_interleave(c, 0)  # one kernel per (image, channel) group
+    x = torch.nn.functional.conv2d(x, kc[:, None, None, :], groups=b * c)  # along W
+    x = torch.nn.functional.conv2d(x, kc[:, None, :, None], groups=b * c)  # along H
+    return x.reshape(b, c, h, w)
+
+
+def color_shift(images: torch.Tensor, generator: torch.Generator, gain: tuple[float, float] = (0.6, 1.4),
+                offset: tuple[float, float] = (-0.3, 0.3)) -> torch.Tensor:
+    """Per image and channel, x * U(gain) + U(offset) on [-1, 1] images, clipped: a white-balance / exposure shift.
+
+    >>> g = torch.Generator().manual_seed(0)
+    >>> y = color_shift(torch.zeros(2, 3, 4, 4), g)
+    >>> bool(y.abs().max() <= 0.3), bool((y[:, :, 0, 0] == y[:, :, 3, 3]).all())  # uniform per channel
+    (True, True)
+    """
+    b, c = images.shape[:2]
+    a = _uniform((b, c), *gain, generator).to(images.device, images.dtype)[..., None, None]
+    o = _uniform((b, c), *offset, generator).to(images.device, images.dtype)[..., None, None]
+    return (images * a + o).clamp(-1.0, 1.0)

@@ -13,7 +13,10 @@ Stages, in order:
   filter funnel (``funnel.md``); the package ships the same benchmark (``egr_ms/benchmark/``);
 - ``train``: vanilla, ModDrop, EGR and the two ablations (``train/<method>/policy.pt``, ``metrics.csv``);
 - ``eval``: Suite 1 and Suite 2 of each (``eval/<method>/suite1.jsonl``, ``suite2.jsonl``);
-- ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs).
+- ``probe``: Suite 1 of each method under Gaussian blur, a corruption none trains with (``probe/<method>/``);
+- ``bench_train``: training-step and inference-time ratios of the methods (``bench_train.json``);
+- ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs) and the
+  headline beside the paper's numbers with a verdict on each claim (``report/study.md``).
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
@@ -146,10 +149,45 @@ def stage_eval(out: Path, profile: Profile) -> Path:
     return out / "eval"
 
 
+PROBE_OPERATOR = "blur"  # a corruption no method trains with (EGR's training operator erases rectangles)
+
+
+def stage_probe(out: Path, profile: Profile) -> Path:
+    """The generalisation probe: Suite 1 of every method with Gaussian blur instead of erasure, same segments."""
+    e = profile.evaluation
+
+    def command(name: str):
+        if (out / "probe" / name / "done.json").exists():
+            return None
+        return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--suite", "1",
+                "--regime", "all", "--operator", PROBE_OPERATOR, "--benchmark", str(out / "benchmark"),
+                "--out", str(out / "probe" / name), "--no-report", "--quiet",
+                *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else [])]
+
+    _run_methods(out, profile, "probe", command)
+    for name in _study_methods():
+        write_json(out / "probe" / name / "done.json", dict(operator=PROBE_OPERATOR, suite=1))
+    return out / "probe"
+
+
+def stage_bench_train(out: Path, profile: Profile) -> Path:
+    from egr_ms.train.speed import bench_train
+
+    return write_json(out / "bench_train.json", bench_train())
+
+
 def stage_report(out: Path, profile: Profile) -> Path:
     from egr_ms.eval.report import render
+    from egr_ms.eval.study import write_study
 
-    return Path(render([out / "eval" / m for m in _study_methods()], out / "report")["md"])
+    results = [out / "eval" / m for m in _study_methods()]
+    bench = out / "bench_train.json"
+    ratio = json.loads(bench.read_text())["inference_egr_over_vanilla"] if bench.exists() else None
+    write_study(results, out / "report", ratio)
+    probe = [out / "probe" / m for m in _study_methods() if (out / "probe" / m).exists()]
+    if probe:
+        render(probe, out / "report" / "probe")
+    return Path(render(results, out / "report")["md"])
 
 
 def _study_methods() -> list[str]:
@@ -174,7 +212,9 @@ STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path, Profile], Path]
     "benchmark": (lambda: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
     "train": (lambda: [f"train/{m}/policy.pt" for m in _study_methods()], stage_train),
     "eval": (lambda: [f"eval/{m}/done.json" for m in _study_methods()], stage_eval),
-    "report": (lambda: ["report/report.md"], stage_report),
+    "probe": (lambda: [f"probe/{m}/done.json" for m in _study_methods()], stage_probe),
+    "bench_train": (lambda: ["bench_train.json"], stage_bench_train),
+    "report": (lambda: ["report/report.md", "report/study.md"], stage_report),
 }
 
 

@@ -127,3 +127,19 @@ def test_corrupt_sensors_touches_only_chosen_pairs():
     assert not torch.equal(out["head"][0] != 0, out["head"][2] != 0)  # own draw per sample
     with pytest.raises(ValueError, match="columns"):
         corrupt_sensors(images, corrupt[:, :2], ("head", "left_wrist", "tactile"), training_erasure, g)
+
+
+def test_probe_operators_change_only_the_regimes_sensors_and_stay_in_range():
+    from egr_ms.eval import regimes as rg
+
+    g = torch.Generator().manual_seed(3)
+    views = {s: torch.rand(2, 3, 16, 16, generator=g) * 2 - 1 for s in ("head", "left_wrist", "right_wrist", "tactile")}
+    mask = torch.tensor([False, True, False, True])
+    for op in ("blur", "color"):
+        out = rg.corrupt_views(views, mask, list(views), torch.Generator().manual_seed(0), operator=op)
+        assert torch.equal(out["head"], views["head"]) and torch.equal(out["right_wrist"], views["right_wrist"])
+        assert not torch.equal(out["left_wrist"], views["left_wrist"]) and out["tactile"].abs().max() <= 1.0
+    blurred = rg.corrupt_views(views, mask, list(views), torch.Generator().manual_seed(0), operator="blur")
+    assert blurred["left_wrist"].std() < 0.7 * views["left_wrist"].std()  # noise is smoothed away
+    with pytest.raises(ValueError, match="unknown corruption operator 'blurr' \\(did you mean 'blur'\\?\\)"):
+        rg.corrupt_views(views, mask, list(views), g, operator="blurr")

@@ -63,6 +63,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segments", type=int, default=None, metavar="K",
                    help="only K segments per kind, spread over the tasks")
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated subset of NAV, MAN, touch")
+    p.add_argument("--operator", default="erase",
+                   help="corruption: erase (paper Table 3), or blur / color, never seen in training (generalisation "
+                        "probe; write it to its own --out)")
     p.add_argument("--record", action="store_true", help="Suite 2: a video of the policy's views per trial")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the policy (1: no oversubscription)")
     p.add_argument("--no-report", action="store_true", help="skip OUT/report.md")
@@ -94,8 +97,9 @@ def main(argv: list[str] | None = None) -> dict:
         parser.exit(2, f"error: --segments must be >= 1, got {args.segments}\n")
     try:
         rg.check_regime(args.regime)
+        rg.check_operator(args.operator)
         cfg2 = Suite2Config(trials=args.trials, stride=args.stride, num_envs=args.num_envs, vector=args.vector,
-                            record=args.record)
+                            record=args.record, operator=args.operator)
         policies = load_policies(args.ckpt)
         segments = first_per_kind(load_benchmark(args.benchmark, kinds=kinds), args.segments)
         pairs = rg.applicable(segments, args.regime)
@@ -108,7 +112,8 @@ def main(argv: list[str] | None = None) -> dict:
                          methods=[p.name for p in policies])
     try:
         if args.suite in ("1", "all"):
-            summary["suite1_written"] = len(run_suite1(policies, pairs, out, progress=not args.quiet))
+            summary["suite1_written"] = len(run_suite1(policies, pairs, out, progress=not args.quiet,
+                                                       operator=args.operator))
         if args.suite in ("2", "all"):
             summary["suite2_written"] = len(run_suite2(policies, pairs, cfg2, out, progress=not args.quiet))
         if not args.no_report:

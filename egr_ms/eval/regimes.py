@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import torch
 
 from egr_ms import layout
-from egr_ms.corruption import corrupt_sensors, evaluation_erasure
+from egr_ms.corruption import color_shift, corrupt_sensors, evaluation_erasure, gaussian_blur
 from egr_ms.demos.curate import KIND_REGIMES, REGIMES
 
 ALL = "all"
@@ -115,8 +115,21 @@ def regime_mask(seg, regime: str, sensors: Sequence[str] = layout.SENSORS) -> to
     return torch.tensor([s in names for s in sensors], dtype=torch.bool)
 
 
+# Evaluation operators: the paper's erasure (appendix Table 3), and two corruptions no policy saw in training (the
+# generalisation probe: EGR's training operator erases rectangles; does its robustness carry over?)
+OPERATORS = ("erase", "blur", "color")
+
+
+def check_operator(name: str) -> str:
+    if name not in OPERATORS:
+        close = difflib.get_close_matches(name, OPERATORS, n=1)
+        hint = f" (did you mean {close[0]!r}?)" if close else ""
+        raise ValueError(f"unknown corruption operator {name!r}{hint}; choose from {', '.join(OPERATORS)}")
+    return name
+
+
 def corrupt_views(images: Mapping[str, torch.Tensor], mask: torch.Tensor, sensors: Sequence[str],
-                  generator: torch.Generator, fill: float = -1.0) -> dict[str, torch.Tensor]:
+                  generator: torch.Generator, fill: float = -1.0, operator: str = "erase") -> dict[str, torch.Tensor]:
     """The views a policy sees under a regime: the evaluation operator on the masked sensors of every frame.
 
     images: {sensor: float (B, 3, H, W) in [-1, 1]}; mask: (M,) bool over ``sensors`` (``regime_mask``), the same
@@ -128,5 +141,6 @@ def corrupt_views(images: Mapping[str, torch.Tensor], mask: torch.Tensor, sensor
     if not bool(mask.any()):
         return dict(images)
     b = next(iter(images.values())).shape[0]
-    op = lambda x, g: evaluation_erasure(x, g, fill=fill)  # noqa: E731  (fill is Table 3's black, -1 in [-1, 1])
+    op = {"erase": lambda x, g: evaluation_erasure(x, g, fill=fill),  # fill: Table 3's black, -1 in [-1, 1]
+          "blur": gaussian_blur, "color": color_shift}[check_operator(operator)]
     return corrupt_sensors(images, mask[None].expand(b, -1), sensors, op, generator)

@@ -105,7 +105,7 @@ def check_settings(records: Iterable[dict], ckpt_id: str, settings: dict, path: 
     for r in records:
         if r.get("ckpt_id") != ckpt_id:
             continue
-        diff = {k: (r.get(k), v) for k, v in settings.items() if r.get(k) != v}
+        diff = {k: (r[k], v) for k, v in settings.items() if k in r and r[k] != v}  # older records lack new keys
         if diff:
             raise ValueError(f"{path} holds records of this checkpoint made with other settings (file, now): {diff}; "
                              "choose another --out")

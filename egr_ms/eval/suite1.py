@@ -38,7 +38,7 @@ from egr_ms import layout
 from egr_ms.demos.benchmark import restore
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.policies import Policy, float_views, predict_rows
-from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog
+from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog, check_settings
 
 log = logging.getLogger(__name__)
 
@@ -100,7 +100,8 @@ def frame_noise(seg_id: str, frames: int, chunk: int, action_dim: int) -> torch.
         rg.stable_seed("suite1", seg_id, t))) for t in range(frames)])
 
 
-def corrupted_frames(seg, regime: str, clean: dict, env) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
+def corrupted_frames(seg, regime: str, clean: dict, env, operator: str = "erase"
+                     ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """({sensor: float (L, 3, H, W)}, state (L, 36)): the segment's frames under ``regime`` (module docstring).
     The state is the clean one except for RealDistractor, whose replay may differ physically (a bumped object)."""
     if regime == "RealDistractor":
@@ -108,11 +109,11 @@ def corrupted_frames(seg, regime: str, clean: dict, env) -> tuple[dict[str, torc
         return float_views(frames["images"], layout.SENSORS), frames["state"]
     views = float_views(clean["images"], layout.SENSORS)
     gen = torch.Generator().manual_seed(rg.stable_seed("suite1", "corrupt", seg.id, regime))
-    return rg.corrupt_views(views, rg.regime_mask(seg, regime), layout.SENSORS, gen), clean["state"]
+    return rg.corrupt_views(views, rg.regime_mask(seg, regime), layout.SENSORS, gen, operator=operator), clean["state"]
 
 
 def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], out: str | Path,
-               progress: bool = True) -> list[dict]:
+               progress: bool = True, operator: str = "erase") -> list[dict]:
     """Evaluate every missing (policy, segment, regime) record; returns the records written now."""
     import gymnasium as gym
     from tqdm import tqdm
@@ -120,6 +121,8 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     import egr_ms.envs  # noqa: F401
 
     results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
+    for pol in policies:
+        check_settings(results.records, pol.ckpt_id, {"operator": operator}, results.path)
     written: list[dict] = []
     pairs = sorted(pairs, key=lambda p: (p[0].task, p[0].id))
     env, env_task = None, None
@@ -139,9 +142,10 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                 env_task = seg.task
             clean = replay_frames(env.unwrapped, seg)
             full_views = float_views(clean["images"], layout.SENSORS)
-            corrupt = {r: corrupted_frames(seg, r, clean, env.unwrapped) for r in dict.fromkeys(r for _, r in todo)}
+            corrupt = {r: corrupted_frames(seg, r, clean, env.unwrapped, operator)
+                       for r in dict.fromkeys(r for _, r in todo)}
             for pol in dict.fromkeys(p for p, _ in todo):
-                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol]):
+                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], operator):
                     results.append(rec)
                     written.append(rec)
                     bar.update(1)
@@ -152,7 +156,8 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     return written
 
 
-def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str]) -> list[dict]:
+def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str],
+              operator: str = "erase") -> list[dict]:
     cfg = pol.runner.cfg
     n = seg.length
     gt, mask = target_chunks(seg.actions, n, cfg.chunk)
@@ -171,5 +176,5 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
                         dims=list(seg.relevant_dims), mse_full=mse_full, mse_corrupt=mse_corrupt,
                         delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
-                        corrupted=list(seg.regimes[regime])))
+                        corrupted=list(seg.regimes[regime]), operator=operator))
     return out

@@ -49,6 +49,7 @@ class Suite2Config:
     vector: str = "auto"  # auto (async for num_envs > 1) | sync | async
     record: bool = False  # write the views the policy saw, one video per trial
     max_task_envs: int = 3  # ManiSkill envs kept per process (one per task)
+    operator: str = "erase"  # evaluation corruption (regimes.OPERATORS): erase (Table 3), blur or color (the probe)
 
     def __post_init__(self):
         if self.trials < 1 or self.num_envs < 1:
@@ -133,7 +134,7 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     try:
         for pol in policies:
             stride = stride_for(pol, cfg)
-            check_settings(results.records, pol.ckpt_id, {"stride": stride}, results.path)
+            check_settings(results.records, pol.ckpt_id, {"stride": stride, "operator": cfg.operator}, results.path)
             todo = [(s, r, k) for s, r in pairs for k in range(cfg.trials)
                     if not results.done((pol.ckpt_id, s.id, r, k))]
             todo.sort(key=lambda x: (x[0].task, x[0].id, x[1], x[2]))  # trials of a task together: envs are reused
@@ -178,7 +179,7 @@ def _run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, o
         for j, i in enumerate(active):
             live = slots[i]
             row = rg.corrupt_views({s: v[j: j + 1] for s, v in views.items()}, live.mask, layout.SENSORS,
-                                   live.corrupt)
+                                   live.corrupt, operator=cfg.operator)
             rows.append(row)
             noise.append(torch.randn((1, chunk, adim), generator=live.noise))
             if cfg.record:
@@ -201,7 +202,8 @@ def _record(pol: Policy, live: _Live, result: dict, stride: int, cfg: Suite2Conf
     seg = live.seg
     rec = dict(suite=2, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, segment=seg.id, task=seg.task,
                kind=seg.kind, skill=seg.skill, regime=live.regime, trial=live.trial, seed=live.seed, stride=stride,
-               corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m], **result)
+               corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m],
+               operator=cfg.operator, **result)
     if cfg.record and live.frames:
         name = f"{seg.id}__{live.regime}__t{live.trial:03d}.mp4"
         rec["video"] = str(write_video(out / "videos" / pol.name / name, live.frames, fps=20.0 / stride)

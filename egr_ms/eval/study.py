@@ -1,0 +1,144 @@
+"""The study's headline: our numbers beside the paper's, and a plain verdict on each of its claims.
+
+Computed from the result records only (``report.load_records``), like the report. ``PAPER_SUITE1`` and
+``PAPER_SUITE2`` are the paper's Tables 1 and 2 (BEHAVIOR-1K, pi0.5 fine-tuned with LoRA; NAV n = 11,
+MAN n = 36). The claims checked, each with the numbers that decide it:
+
+1. entanglement: vanilla's action deviation rises when only useless sensors are corrupted (Suite 1 Ratio > 0 on
+   NoUseless, UsefulOnly, SingleUseful) and its success falls (Suite 2 SR below Clean);
+2. EGR improves success under NoUseless / UsefulOnly / SingleUseful over vanilla and over ModDrop (one-sided
+   paired Wilcoxon on per-segment SR, p < 0.05);
+3. Clean success is not hurt (EGR's Clean SR at least vanilla's minus one trial's worth);
+4. zero inference overhead (from ``bench train``'s inference ratio, when given).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from egr_ms.eval import stats, tables
+from egr_ms.eval.report import _by_segment, _segment_values, load_records, method_order
+
+# paper Table 1 (Suite 1 Ratio %) and Table 2 (Suite 2 SR %), per (kind, regime) and method
+PAPER_SUITE1 = {("NAV", "SingleUseful"): {"vanilla": 31.4, "moddrop": 37.4, "egr": 15.8},
+                ("MAN", "NoUseless"): {"vanilla": 12.7, "moddrop": 10.9, "egr": 5.1},
+                ("MAN", "UsefulOnly"): {"vanilla": 158.5, "moddrop": 137.7, "egr": 121.8}}
+PAPER_SUITE2 = {("NAV", "Clean"): {"vanilla": 42.27, "moddrop": 40.00, "egr": 40.91},
+                ("NAV", "SingleUseful"): {"vanilla": 15.45, "moddrop": 15.45, "egr": 37.27},
+                ("MAN", "Clean"): {"vanilla": 12.50, "moddrop": 7.50, "egr": 16.39},
+                ("MAN", "NoUseless"): {"vanilla": 9.44, "moddrop": 6.81, "egr": 16.53},
+                ("MAN", "UsefulOnly"): {"vanilla": 2.78, "moddrop": 2.78, "egr": 6.11}}
+PANELS = (("NAV", "Clean"), ("NAV", "SingleUseful"), ("MAN", "Clean"), ("MAN", "NoUseless"), ("MAN", "UsefulOnly"),
+          ("touch", "Clean"), ("touch", "SingleUseful"), ("touch", "RealDistractor"))
+CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
+
+
+def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int]]:
+    methods, cell = _by_segment(records, kind, regime)
+    out = {}
+    for m in methods:
+        if cell[m]:
+            full = np.array([rs[0]["mse_full"] for rs in cell[m].values()])
+            corrupt = np.array([rs[0]["mse_corrupt"] for rs in cell[m].values()])
+            out[m] = (float(100 * (corrupt.mean() / full.mean() - 1)), len(full))
+    return out
+
+
+def _suite2_sr(records: list[dict], kind: str, regime: str) -> tuple[dict[str, np.ndarray], int]:
+    methods, cell = _by_segment(records, kind, regime)
+    vals = {m: _segment_values(cell[m], "success") for m in methods if cell[m]}
+    trials = sum(len(rs) for rs in next(iter(cell.values())).values()) if cell else 0
+    return vals, trials
+
+
+def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float | None = None) -> str:
+    s1, s2 = load_records(results)
+    lines = ["## Headline: ours beside the paper", "",
+             "Suite 2 success rate % (mean over segments; paper: BEHAVIOR-1K, NAV n = 11, MAN n = 36).", ""]
+    methods = method_order({r["method"] for r in s2})
+    header = ["Condition", "n_seg", *[f"{m}" for m in methods], "paper vanilla / ModDrop / EGR"]
+    rows = []
+    sr = {}
+    for kind, regime in PANELS:
+        vals, _ = _suite2_sr(s2, kind, regime)
+        if not vals:
+            continue
+        sr[kind, regime] = vals
+        paper = PAPER_SUITE2.get((kind, regime))
+        rows.append([f"{kind} / {regime}", len(next(iter(vals.values()))),
+                     *[tables.format_number(float(vals[m].mean()), 1) if m in vals else "—" for m in methods],
+                     " / ".join(f"{paper[m]:.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
+    lines += [tables.markdown_table(header, rows), "",
+              "Suite 1 Ratio % (action deviation increase under the regime's corruption; lower is better).", ""]
+    rows = []
+    s1_ratio = {}
+    for kind, regime in PANELS:
+        if regime == "Clean":
+            continue
+        r = _suite1_ratio(s1, kind, regime)
+        if not r:
+            continue
+        s1_ratio[kind, regime] = r
+        paper = PAPER_SUITE1.get((kind, regime))
+        rows.append([f"{kind} / {regime}", next(iter(r.values()))[1],
+                     *[tables.format_number(r[m][0], 1, signed=True) if m in r else "—" for m in methods],
+                     " / ".join(f"{paper[m]:+.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
+    lines += [tables.markdown_table(header, rows), "", "## The paper's claims, checked here", ""]
+    lines += _claims(sr, s1_ratio, inference_ratio)
+    return "\n".join(lines) + "\n"
+
+
+def _verdict(ok: bool | None) -> str:
+    return {True: "**holds**", False: "**does not hold**", None: "**not measurable**"}[ok]
+
+
+def _claims(sr: dict, s1: dict, inference_ratio: float | None) -> list[str]:
+    out = []
+    # 1. entanglement in vanilla
+    ratios = {k: v["vanilla"][0] for k, v in s1.items() if "vanilla" in v and k[1] != "RealDistractor"}
+    drops = {}
+    for (kind, regime), vals in sr.items():
+        if regime in CORRUPTED and "vanilla" in vals and (kind, "Clean") in sr and "vanilla" in sr[kind, "Clean"]:
+            drops[kind, regime] = float(sr[kind, "Clean"]["vanilla"].mean() - vals["vanilla"].mean())
+    ok = (all(v > 0 for v in ratios.values()) and bool(ratios)) if ratios else None
+    s1_text = "; ".join(f"{k}/{r}: {v:+.1f}%" for (k, r), v in ratios.items())
+    s2_text = "; ".join(f"{k}/{r}: {v:+.1f} points" for (k, r), v in drops.items()) or "none measured"
+    out.append(f"1. *Vanilla is entangled* (Suite 1 Ratio > 0 when only useless sensors are corrupted): "
+               f"{_verdict(ok)}. {s1_text}. Suite 2 SR drop from Clean (vanilla): {s2_text}.")
+    # 2. EGR beats the baselines under corruption
+    tests = []
+    for (kind, regime), vals in sr.items():
+        if regime not in CORRUPTED or "egr" not in vals:
+            continue
+        for b in ("vanilla", "moddrop"):
+            if b in vals:
+                w = stats.wilcoxon_one_sided(vals["egr"], vals[b], "sr")
+                tests.append((kind, regime, b, float(vals["egr"].mean() - vals[b].mean()), w.pvalue))
+    ok = all(p < 0.05 for *_, p in tests) if tests else None
+    out.append(f"2. *EGR raises corrupted-input success over vanilla and ModDrop* (one-sided paired Wilcoxon on "
+               f"per-segment SR, p < 0.05 in every cell): {_verdict(ok)}. "
+               + ("; ".join(f"{k}/{r} vs {b}: {d:+.1f} points, p = {p:.3f}" for k, r, b, d, p in tests)
+                  or "no EGR records") + ".")
+    # 3. Clean not hurt
+    clean = [(k, float(v["egr"].mean() - v["vanilla"].mean())) for (k, r), v in sr.items()
+             if r == "Clean" and "egr" in v and "vanilla" in v]
+    ok = all(d >= -5.0 for _, d in clean) if clean else None
+    out.append(f"3. *Clean success is not hurt* (EGR within 5 points of vanilla): {_verdict(ok)}. "
+               + ("; ".join(f"{k}: {d:+.1f} points" for k, d in clean) or "no EGR records") + ".")
+    # 4. zero inference overhead
+    ok = None if inference_ratio is None else abs(inference_ratio - 1.0) < 0.1
+    out.append(f"4. *Zero inference overhead*: {_verdict(ok)}"
+               + ("" if inference_ratio is None else f" (inference time EGR / vanilla = {inference_ratio:.3f}; "
+                  "the methods share one architecture and differ in weights only)") + ".")
+    return out
+
+
+def write_study(results: Sequence[str | os.PathLike], out: str | os.PathLike,
+                inference_ratio: float | None = None) -> Path:
+    path = Path(out) / "study.md"
+    tables.write_atomic(path, "# Study summary\n\n" + study_markdown(results, inference_ratio))
+    return path
