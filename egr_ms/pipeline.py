@@ -131,43 +131,38 @@ def stage_train(out: Path, profile: Profile) -> Path:
     return out / "train"
 
 
-def stage_eval(out: Path, profile: Profile) -> Path:
-    """Suite 1 and Suite 2 of every trained method on the run's benchmark (each resumes its records)."""
+PROBE_OPERATOR = "blur"  # a corruption no method trains with (EGR's training operator erases rectangles)
+
+
+def _evaluate_methods(out: Path, profile: Profile, stage: str, flags: list[str], done: dict) -> Path:
+    """``python -m egr_ms.eval`` of every trained method on the run's benchmark into ``out/<stage>/<method>``
+    (each resumes its records), then a ``done.json`` per method."""
     e = profile.evaluation
 
     def command(name: str):
-        if (out / "eval" / name / "done.json").exists():
+        if (out / stage / name / "done.json").exists():
             return None
-        return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--suite", "all",
-                "--regime", "all", "--trials", str(e.trials), "--num-envs", str(e.num_envs), "--vector", "sync",
-                "--benchmark", str(out / "benchmark"), "--out", str(out / "eval" / name), "--no-report", "--quiet",
-                *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else [])]
+        return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--regime", "all",
+                *flags, "--benchmark", str(out / "benchmark"), "--out", str(out / stage / name), "--no-report",
+                "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else [])]
 
-    _run_methods(out, profile, "eval", command)
+    _run_methods(out, profile, stage, command)
     for name in _study_methods():
-        write_json(out / "eval" / name / "done.json", dict(trials=e.trials, segments_per_kind=e.segments_per_kind))
-    return out / "eval"
+        write_json(out / stage / name / "done.json", done)
+    return out / stage
 
 
-PROBE_OPERATOR = "blur"  # a corruption no method trains with (EGR's training operator erases rectangles)
+def stage_eval(out: Path, profile: Profile) -> Path:
+    """Suite 1 and Suite 2 of every trained method."""
+    e = profile.evaluation
+    flags = ["--suite", "all", "--trials", str(e.trials), "--num-envs", str(e.num_envs), "--vector", "sync"]
+    return _evaluate_methods(out, profile, "eval", flags, dict(trials=e.trials, segments_per_kind=e.segments_per_kind))
 
 
 def stage_probe(out: Path, profile: Profile) -> Path:
     """The generalisation probe: Suite 1 of every method with Gaussian blur instead of erasure, same segments."""
-    e = profile.evaluation
-
-    def command(name: str):
-        if (out / "probe" / name / "done.json").exists():
-            return None
-        return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--suite", "1",
-                "--regime", "all", "--operator", PROBE_OPERATOR, "--benchmark", str(out / "benchmark"),
-                "--out", str(out / "probe" / name), "--no-report", "--quiet",
-                *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else [])]
-
-    _run_methods(out, profile, "probe", command)
-    for name in _study_methods():
-        write_json(out / "probe" / name / "done.json", dict(operator=PROBE_OPERATOR, suite=1))
-    return out / "probe"
+    return _evaluate_methods(out, profile, "probe", ["--suite", "1", "--operator", PROBE_OPERATOR],
+                             dict(operator=PROBE_OPERATOR, suite=1))
 
 
 def stage_bench_train(out: Path, profile: Profile) -> Path:
@@ -239,6 +234,9 @@ def main(argv: list[str] | None = None) -> dict:
         t0 = time.perf_counter()
         path = run(out, profile)
         summary[name] = ("ran", time.perf_counter() - t0, path)
+        times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
+        # wall time of the run that finished the stage (a resumed stage counts its last run only)
+        write_json(out / "stages.json", times | {name: round(summary[name][1], 1)})
     print(f"\n{'stage':<12} {'status':<16} {'wall s':>8}  output")
     for name, (status, wall, path) in summary.items():
         print(f"{name:<12} {status:<16} {wall:8.1f}  {path}")
@@ -251,6 +249,9 @@ def main(argv: list[str] | None = None) -> dict:
     if tasks.exists():
         for task_id, sps in json.loads(tasks.read_text()).items():
             print(f"  {task_id:<24} {sps:6.1f} steps/s")
+    study = out / "report" / "study.md"
+    if study.exists():
+        print("\n" + study.read_text())
     return summary
 
 

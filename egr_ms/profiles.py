@@ -7,9 +7,9 @@ paper's values; ``PROFILES`` overrides fields with the reason written next to th
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field, replace
 
+from egr_ms.choices import check_choice
 from egr_ms.policy import PolicyConfig
 from egr_ms.train.trainer import TrainConfig
 
@@ -83,8 +83,4 @@ PROFILES: dict[str, Profile] = {
 
 def get_profile(name: str) -> Profile:
     """The profile called ``name``; a clear error naming the choices otherwise."""
-    if name not in PROFILES:
-        close = difflib.get_close_matches(name, PROFILES, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ValueError(f"unknown profile {name!r}{hint}; choose from {', '.join(PROFILES)}")
-    return PROFILES[name]
+    return PROFILES[check_choice("profile", name, PROFILES)]

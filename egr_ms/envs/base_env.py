@@ -12,8 +12,6 @@ Observation additions over ManiSkill's ``rgb+segmentation`` mode:
 
 from __future__ import annotations
 
-import difflib
-
 import sapien
 import torch
 from mani_skill.envs.sapien_env import BaseEnv
@@ -21,18 +19,13 @@ from mani_skill.utils.building import actors
 from mani_skill.utils.structs.types import SimConfig
 
 from egr_ms import layout
+from egr_ms.choices import choice_error
 from egr_ms.envs import tactile
 from egr_ms.envs.robot import CONTROL_MODES, MobileBimanual
 from egr_ms.envs.robot_urdf import ROBOT_UID
 from egr_ms.envs.tactile_pad import TactilePad
 
 CAMERA_FIELDS = ("width", "height", "fov", "near", "far", "pose", "shader_pack")
-
-
-def _choices_error(kind: str, value, choices) -> ValueError:
-    close = difflib.get_close_matches(str(value), [str(c) for c in choices], n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
-    return ValueError(f"unknown {kind} {value!r}{hint}; choose from {', '.join(map(str, choices))}")
 
 
 def check_sensor_configs(sensor_configs: dict | None) -> None:
@@ -44,12 +37,12 @@ def check_sensor_configs(sensor_configs: dict | None) -> None:
     for key, value in (sensor_configs or {}).items():
         if isinstance(value, dict):
             if key not in layout.SENSORS:
-                raise _choices_error("sensor name", key, layout.SENSORS)
+                raise choice_error("sensor name", key, layout.SENSORS)
             for field in value:
                 if field not in CAMERA_FIELDS:
-                    raise _choices_error(f"field for sensor {key!r}", field, CAMERA_FIELDS)
+                    raise choice_error(f"field for sensor {key!r}", field, CAMERA_FIELDS)
         elif key not in CAMERA_FIELDS:
-            raise _choices_error("sensor name or field", key, (*layout.SENSORS, *CAMERA_FIELDS))
+            raise choice_error("sensor name or field", key, (*layout.SENSORS, *CAMERA_FIELDS))
 
 
 class BimanualEnv(BaseEnv):
@@ -65,12 +58,12 @@ class BimanualEnv(BaseEnv):
     def __init__(self, *args, robot_uids=ROBOT_UID, control_mode: str | None = None,
                  sensor_configs: dict | None = None, **kwargs):
         if control_mode is not None and control_mode not in CONTROL_MODES:
-            raise _choices_error("control mode", control_mode, CONTROL_MODES)
+            raise choice_error("control mode", control_mode, CONTROL_MODES)
         check_sensor_configs(sensor_configs)
         kwargs.setdefault("obs_mode", "rgb+segmentation")
         kwargs.setdefault("reward_mode", "sparse")  # imitation only: the reward is task success
         if kwargs["obs_mode"] not in self.SUPPORTED_OBS_MODES:
-            raise _choices_error("obs mode", kwargs["obs_mode"], self.SUPPORTED_OBS_MODES)
+            raise choice_error("obs mode", kwargs["obs_mode"], self.SUPPORTED_OBS_MODES)
         super().__init__(*args, robot_uids=robot_uids, control_mode=control_mode,
                          sensor_configs=sensor_configs or {}, **kwargs)
 

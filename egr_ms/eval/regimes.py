@@ -27,7 +27,6 @@ SingleUseful, RealDistractor, all
 
 from __future__ import annotations
 
-import difflib
 import hashlib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -35,6 +34,7 @@ from dataclasses import dataclass
 import torch
 
 from egr_ms import layout
+from egr_ms.choices import check_choice
 from egr_ms.corruption import color_shift, corrupt_sensors, evaluation_erasure, gaussian_blur
 from egr_ms.demos.curate import KIND_REGIMES, REGIMES
 
@@ -71,12 +71,7 @@ def distractor_seed(*parts: object) -> int:
 
 def check_regime(name: str) -> str:
     """``name`` if it is a regime or ``all``; else a ValueError with a did-you-mean and the choices."""
-    choices = (*REGIMES, ALL)
-    if name not in choices:
-        close = difflib.get_close_matches(name, choices, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ValueError(f"unknown regime {name!r}{hint}; choose from {', '.join(choices)}")
-    return name
+    return check_choice("regime", name, (*REGIMES, ALL))
 
 
 def kinds_of(regime: str) -> list[str]:
@@ -121,11 +116,7 @@ OPERATORS = ("erase", "blur", "color")
 
 
 def check_operator(name: str) -> str:
-    if name not in OPERATORS:
-        close = difflib.get_close_matches(name, OPERATORS, n=1)
-        hint = f" (did you mean {close[0]!r}?)" if close else ""
-        raise ValueError(f"unknown corruption operator {name!r}{hint}; choose from {', '.join(OPERATORS)}")
-    return name
+    return check_choice("corruption operator", name, OPERATORS)
 
 
 def corrupt_views(images: Mapping[str, torch.Tensor], mask: torch.Tensor, sensors: Sequence[str],
