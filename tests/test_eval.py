@@ -285,3 +285,20 @@ def test_report_renders_the_expected_tables(tmp_path):
         (tmp_path / "egr" / "suite2.jsonl").read_text().replace("id_egr", "id_other"))
     with pytest.raises(ValueError, match="share a method name"):  # two checkpoints, one name
         report.render([tmp_path / "egr", tmp_path / "egr2"], tmp_path / "rep2")
+
+
+def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path):
+    from egr_ms.eval.study import study_markdown
+
+    _fixtures(tmp_path)
+    md = study_markdown([tmp_path / "vanilla", tmp_path / "egr"], inference_ratio=1.02)
+    rows = {r[0]: r for r in _md_rows(md)}
+    # Suite 2 Clean: NAV vanilla 3 of 12 trials = 25.0 %, EGR 9 of 12 = 75.0 %; the paper's numbers beside them
+    assert rows["NAV / Clean"][2:] == ["25.0", "75.0", "42.3 / 40.0 / 40.9"]
+    # Suite 1 MAN NoUseless: vanilla ratio of means 0.04 / 0.025 - 1 = +60 %
+    assert rows["MAN / NoUseless"][2].startswith("+60.0")
+    assert "3. *Clean success is not hurt* (EGR within 5 points of vanilla): **holds**" in md
+    assert "4. *Zero inference overhead*: **holds** (inference time EGR / vanilla = 1.020" in md
+    # all 4 segments rise, but 4 pairs cannot reach p < 0.05 one-sided (the smallest p is 1/16): not claimed
+    assert "**does not hold** (0 of 1 cells). MAN/NoUseless: +60.0% (p = 0.062)" in md
+    assert "2. *EGR raises corrupted-input success" in md and "**not measurable**. no EGR records" in md

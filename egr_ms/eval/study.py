@@ -37,14 +37,17 @@ PANELS = (("NAV", "Clean"), ("NAV", "SingleUseful"), ("MAN", "Clean"), ("MAN", "
 CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
 
 
-def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int]]:
+def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
+    """Per method: Ratio % (of the means), segments n, and the one-sided Wilcoxon p that corrupting raises the
+    per-segment MSE (Delta > 0)."""
     methods, cell = _by_segment(records, kind, regime)
     out = {}
     for m in methods:
         if cell[m]:
             full = np.array([rs[0]["mse_full"] for rs in cell[m].values()])
             corrupt = np.array([rs[0]["mse_corrupt"] for rs in cell[m].values()])
-            out[m] = (float(100 * (corrupt.mean() / full.mean() - 1)), len(full))
+            p = stats.wilcoxon_one_sided(corrupt, full, "greater").pvalue
+            out[m] = (float(100 * (corrupt.mean() / full.mean() - 1)), len(full), p)
     return out
 
 
@@ -73,7 +76,8 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
                      *[tables.format_number(float(vals[m].mean()), 1) if m in vals else "—" for m in methods],
                      " / ".join(f"{paper[m]:.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
     lines += [tables.markdown_table(header, rows), "",
-              "Suite 1 Ratio % (action deviation increase under the regime's corruption; lower is better).", ""]
+              "Suite 1 Ratio % (action deviation increase under the regime's corruption; lower is better; * p < 0.05, "
+              "** p < 0.01, one-sided Wilcoxon that the corruption raises the per-segment MSE).", ""]
     rows = []
     s1_ratio = {}
     for kind, regime in PANELS:
@@ -85,30 +89,35 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
         s1_ratio[kind, regime] = r
         paper = PAPER_SUITE1.get((kind, regime))
         rows.append([f"{kind} / {regime}", next(iter(r.values()))[1],
-                     *[tables.format_number(r[m][0], 1, signed=True) if m in r else "—" for m in methods],
+                     *[tables.format_number(r[m][0], 1, signed=True) + stats.significance_marker(r[m][2])
+                       if m in r else "—" for m in methods],
                      " / ".join(f"{paper[m]:+.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
     lines += [tables.markdown_table(header, rows), "", "## The paper's claims, checked here", ""]
     lines += _claims(sr, s1_ratio, inference_ratio)
     return "\n".join(lines) + "\n"
 
 
-def _verdict(ok: bool | None) -> str:
-    return {True: "**holds**", False: "**does not hold**", None: "**not measurable**"}[ok]
+def _verdict(ok: bool | str | None) -> str:
+    return {True: "**holds**", False: "**does not hold**", "partly": "**holds in part**",
+            None: "**not measurable**"}[ok]
 
 
 def _claims(sr: dict, s1: dict, inference_ratio: float | None) -> list[str]:
     out = []
     # 1. entanglement in vanilla
-    ratios = {k: v["vanilla"][0] for k, v in s1.items() if "vanilla" in v and k[1] != "RealDistractor"}
+    cells = {k: v["vanilla"] for k, v in s1.items() if "vanilla" in v and k[1] != "RealDistractor"}
     drops = {}
     for (kind, regime), vals in sr.items():
         if regime in CORRUPTED and "vanilla" in vals and (kind, "Clean") in sr and "vanilla" in sr[kind, "Clean"]:
             drops[kind, regime] = float(sr[kind, "Clean"]["vanilla"].mean() - vals["vanilla"].mean())
-    ok = (all(v > 0 for v in ratios.values()) and bool(ratios)) if ratios else None
-    s1_text = "; ".join(f"{k}/{r}: {v:+.1f}%" for (k, r), v in ratios.items())
+    rising = sum(r > 0 and p < 0.05 for r, _, p in cells.values())
+    ok = None if not cells else (True if rising == len(cells) else (False if rising == 0 else "partly"))
+    s1_text = "; ".join(f"{k}/{r}: {v[0]:+.1f}% (p = {v[2]:.3f})" for (k, r), v in cells.items())
     s2_text = "; ".join(f"{k}/{r}: {v:+.1f} points" for (k, r), v in drops.items()) or "none measured"
-    out.append(f"1. *Vanilla is entangled* (Suite 1 Ratio > 0 when only useless sensors are corrupted): "
-               f"{_verdict(ok)}. {s1_text}. Suite 2 SR drop from Clean (vanilla): {s2_text}.")
+    out.append(f"1. *Vanilla is entangled*: corrupting sensors the segment does not need raises its action deviation "
+               f"(Suite 1 Ratio > 0, one-sided Wilcoxon on per-segment Delta, p < 0.05) in NoUseless, UsefulOnly and "
+               f"SingleUseful: {_verdict(ok)} ({rising} of {len(cells)} cells). {s1_text}. Suite 2 SR drop from "
+               f"Clean (vanilla): {s2_text}.")
     # 2. EGR beats the baselines under corruption
     tests = []
     for (kind, regime), vals in sr.items():
