@@ -1,7 +1,7 @@
 """The main job: run the pipeline's stages in order, resumably, and summarise them.
 
 Usage:
-    python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force]
+    python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force] [--stages a,b]
 
 Stages, in order:
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from egr_ms.choices import check_choice
 from egr_ms.fileio import write_json
 from egr_ms.profiles import Profile, get_profile
 
@@ -175,7 +176,7 @@ def stage_report(out: Path, profile: Profile) -> Path:
     from egr_ms.eval.report import render
     from egr_ms.eval.study import write_study
 
-    results = [out / "eval" / m for m in _study_methods()]
+    results = [out / "eval" / m for m in _study_methods() if (out / "eval" / m).exists()]
     bench = out / "bench_train.json"
     ratio = json.loads(bench.read_text())["inference_egr_over_vanilla"] if bench.exists() else None
     write_study(results, out / "report", ratio)
@@ -218,15 +219,19 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--profile", default="quick", help="quick (the README's main job), smoke or paper")
     parser.add_argument("--out", default=None, help="folder for the stage outputs (default runs/<profile>)")
     parser.add_argument("--force", action="store_true", help="re-run stages whose output exists")
+    parser.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all)")
     args = parser.parse_args(argv)
     try:
         profile = get_profile(args.profile)
+        chosen = [check_choice("stage", n.strip(), STAGES) for n in args.stages.split(",")] if args.stages else None
     except ValueError as e:
         parser.error(str(e))
     out = Path(args.out or f"runs/{profile.name}")
     out.mkdir(parents=True, exist_ok=True)
     summary = {}
     for name, (outputs, run) in STAGES.items():
+        if chosen is not None and name not in chosen:
+            continue
         targets = [out / f for f in outputs()]
         if all(t.exists() for t in targets) and not args.force:
             summary[name] = ("skipped (done)", 0.0, targets[0] if len(targets) == 1 else out / name)
