@@ -26,6 +26,7 @@ import argparse
 import json
 import time
 from collections.abc import Callable
+from dataclasses import asdict
 from pathlib import Path
 
 from egr_ms.choices import check_choice
@@ -228,6 +229,7 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(str(e))
     out = Path(args.out or f"runs/{profile.name}")
     out.mkdir(parents=True, exist_ok=True)
+    write_json(out / "profile.json", asdict(profile))  # every size and seed this run used
     summary = {}
     for name, (outputs, run) in STAGES.items():
         if chosen is not None and name not in chosen:

@@ -9,7 +9,7 @@ MAN n = 36). The claims checked, each with the numbers that decide it:
 2. EGR improves success under NoUseless / UsefulOnly / SingleUseful over vanilla and over ModDrop (one-sided
    paired Wilcoxon on per-segment SR, p < 0.05);
 3. Clean success is not hurt (EGR's Clean SR at least vanilla's minus one trial's worth);
-4. zero inference overhead (from ``bench train``'s inference ratio, when given).
+4. zero inference overhead (``bench train``'s inference ratio EGR / vanilla at most 1.1, when given).
 """
 
 from __future__ import annotations
@@ -139,7 +139,7 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None) -> list[str]:
     out.append(f"3. *Clean success is not hurt* (EGR within 5 points of vanilla): {_verdict(ok)}. "
                + ("; ".join(f"{k}: {d:+.1f} points" for k, d in clean) or "no EGR records") + ".")
     # 4. zero inference overhead
-    ok = None if inference_ratio is None else abs(inference_ratio - 1.0) < 0.1
+    ok = None if inference_ratio is None else inference_ratio <= 1.1  # within timing noise of the same network
     out.append(f"4. *Zero inference overhead*: {_verdict(ok)}"
                + ("" if inference_ratio is None else f" (inference time EGR / vanilla = {inference_ratio:.3f}; "
                   "the methods share one architecture and differ in weights only)") + ".")

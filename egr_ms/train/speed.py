@@ -56,16 +56,21 @@ def _step_time(cfg: PolicyConfig, batch: dict, method: str, estimator: str, step
     return float(np.median(times[2:]))
 
 
-def _inference_time(cfg: PolicyConfig, seed: int, repeats: int) -> float:
-    torch.manual_seed(seed)  # a different policy per method: same architecture, other weights
-    model = FlowPolicy(cfg).eval()
-    b = synthetic_batch(cfg, 1, seed)
-    times = []
+def _inference_times(cfg: PolicyConfig, methods: tuple[str, ...], repeats: int) -> dict[str, float]:
+    """Median latency of one chunk per method's policy (same architecture, other weights), timed round-robin so
+    that the machine's load drifts affect every method alike."""
+    models = {}
+    for seed, m in enumerate(methods):
+        torch.manual_seed(seed)
+        models[m] = FlowPolicy(cfg).eval()
+    b = synthetic_batch(cfg, 1, 0)
+    times: dict[str, list[float]] = {m: [] for m in methods}
     for k in range(repeats + 2):
-        t0 = time.perf_counter()
-        model.predict_action_chunk(b, torch.Generator().manual_seed(k))
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times[2:]))
+        for m, model in models.items():
+            t0 = time.perf_counter()
+            model.predict_action_chunk(b, torch.Generator().manual_seed(k))
+            times[m].append(time.perf_counter() - t0)
+    return {m: float(np.median(t[2:])) for m, t in times.items()}
 
 
 def bench_train(batch: int = 32, steps: int = 10, threads: int = 1) -> dict:
@@ -78,7 +83,7 @@ def bench_train(batch: int = 32, steps: int = 10, threads: int = 1) -> dict:
     vanilla = _step_time(cfg, b, "vanilla", "is", steps)
     egr = _step_time(cfg, b, "egr", "is", steps)
     full = _step_time(cfg, b, "egr", "full", steps)
-    inf = {m: _inference_time(cfg, seed, 3 * steps) for seed, m in enumerate(("vanilla", "moddrop", "egr"))}
+    inf = _inference_times(cfg, ("vanilla", "moddrop", "egr"), 5 * steps)
     return dict(batch=batch, threads=threads, sensors=len(layout.SENSORS), vanilla_step_s=vanilla, egr_step_s=egr,
                 fullsum_step_s=full, egr_over_vanilla=egr / vanilla, fullsum_over_vanilla=full / vanilla,
                 inference_s={m: v for m, v in inf.items()},
