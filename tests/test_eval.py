@@ -23,12 +23,7 @@ SEGMENTS = load_benchmark()
 PRESS = ["EGR-PressButton-v0_s100000_k2", "EGR-PressButton-v0_s100001_k2"]  # 3-frame segments, 40-step budgets
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)  # tiny models: threads only add overhead on a shared 2-core machine
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
 
 
 @pytest.fixture(scope="module")

@@ -29,15 +29,6 @@ TINY = PolicyConfig(sensors=("head", "tactile"), image_sizes=((16, 16), (8, 8)),
                     depth=2, n_heads=2, head_dim=16, mlp_ratio=2)
 
 
-@pytest.fixture
-def one_thread():
-    # Tiny models run faster on one thread, and two threads on a shared 2-core machine oversubscribe it badly.
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
 def make_batch(b: int, g: torch.Generator, cfg: PolicyConfig = TINY) -> dict:
     """Random images and language; actions a fixed function of the state."""
     state = torch.randn(b, cfg.state_dim, generator=g)

@@ -137,7 +137,7 @@ def build(data: Path, out: Path) -> dict:
         with h5py.File(tmp, "w") as f:
             for sid, (state, acts) in states.items():
                 grp = f.create_group(sid)
-                tj._write_tree(grp.create_group("state"), state)
+                tj.write_tree(grp.create_group("state"), state)
                 grp.create_dataset("actions", data=acts)
     counts = curate.funnel(passed_rows)
     vision_tasks = sorted({t for t, _, _ in episodes if t not in TOUCH_TASKS})
@@ -151,9 +151,8 @@ def build(data: Path, out: Path) -> dict:
     return dict(segments=segments, funnel=counts, vision_tasks=len(vision_tasks), episodes=len(episodes))
 
 
-def load_benchmark(path: str | os.PathLike | None = None, kinds: tuple[str, ...] | None = None,
-                   tasks: tuple[str, ...] | None = None) -> list[BenchmarkSegment]:
-    """The benchmark's segments (the package's own when ``path`` is None), optionally only some kinds / tasks."""
+def _read_benchmark(path: str | os.PathLike | None) -> tuple[Path, dict]:
+    """(folder, checked benchmark.json content) of the benchmark at ``path`` (the package's own for None)."""
     import json
 
     folder = Path(path) if path is not None else PACKAGE_DIR
@@ -165,6 +164,13 @@ def load_benchmark(path: str | os.PathLike | None = None, kinds: tuple[str, ...]
     if data.get("schema", {}).get("name") != SCHEMA or data["schema"].get("version") != SCHEMA_VERSION:
         raise ValueError(f"{folder / 'benchmark.json'} is not an egr-ms benchmark of version {SCHEMA_VERSION} "
                          f"(schema {data.get('schema')}); regenerate it with `python -m egr_ms.collect curate`")
+    return folder, data
+
+
+def load_benchmark(path: str | os.PathLike | None = None, kinds: tuple[str, ...] | None = None,
+                   tasks: tuple[str, ...] | None = None) -> list[BenchmarkSegment]:
+    """The benchmark's segments (the package's own when ``path`` is None), optionally only some kinds / tasks."""
+    folder, data = _read_benchmark(path)
     if not (folder / "snapshots.h5").exists():
         raise FileNotFoundError(f"{folder / 'snapshots.h5'} is missing (benchmark.json exists)")
     segs = [BenchmarkSegment(**s, snapshots_path=str(folder / "snapshots.h5")) for s in data["segments"]]
@@ -173,7 +179,4 @@ def load_benchmark(path: str | os.PathLike | None = None, kinds: tuple[str, ...]
 
 def benchmark_seeds(path: str | os.PathLike | None = None) -> dict[str, list[int]]:
     """Per task, the seeds of the episodes the benchmark was curated from (training must not use them)."""
-    import json
-
-    folder = Path(path) if path is not None else PACKAGE_DIR
-    return json.loads((folder / "benchmark.json").read_text())["episode_seeds"]
+    return _read_benchmark(path)[1]["episode_seeds"]

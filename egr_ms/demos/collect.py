@@ -188,14 +188,15 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
     """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``.
 
     Resumes what is on disk. Returns per task: ``kept`` (episodes on disk in the seed range), ``failed``,
-    ``new_frames``, ``seconds`` (of the episodes run now) and ``frames_per_s``.
+    ``frames`` (of the kept episodes), ``new_frames`` and ``seconds`` (of the episodes run now); and
+    ``_wall_seconds`` of the whole call.
     """
     from tqdm import tqdm
 
     out = Path(out)
     max_attempts = 2 * episodes + 10  # a broken expert must not loop forever over seeds
     progress_by_task = {t: TaskProgress.scan(out, t) for t in tasks}
-    stats = {t: dict(new_frames=0, seconds=0.0, new_failed=0) for t in tasks}
+    stats = {t: dict(new_frames=0, seconds=0.0) for t in tasks}
     pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init) if num_workers > 1 else None
     if pool is None:
         _worker_init()
@@ -214,7 +215,6 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
                 st = stats[task_id]
                 st["new_frames"] += r["frames"]
                 st["seconds"] += r["seconds"]
-                st["new_failed"] += not r["success"]
                 bar.update(int(r["success"]))
                 bar.set_postfix_str(f"{task_id} seed {s}: {'ok' if r['success'] else 'FAILED'}")
         bar.close()

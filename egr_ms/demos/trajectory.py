@@ -49,11 +49,11 @@ def episode_paths(task_dir: str | os.PathLike, seed: int) -> tuple[Path, Path]:
     return stem.with_suffix(".h5"), stem.with_suffix(".json")
 
 
-def _write_tree(group: h5py.Group, tree: dict, images: bool = False) -> None:
+def write_tree(group: h5py.Group, tree: dict) -> None:
     """Write a nested dict of arrays; image arrays (4-d) get gzip with one chunk per frame (random access)."""
     for key, value in tree.items():
         if isinstance(value, dict):
-            _write_tree(group.create_group(key), value, images)
+            write_tree(group.create_group(key), value)
             continue
         value = np.asarray(value)
         if value.dtype == np.bool_:
@@ -78,7 +78,7 @@ def write_episode(task_dir: str | os.PathLike, seed: int, arrays: dict, meta: di
     h5_path, json_path = episode_paths(task_dir, seed)
     with atomic_path(h5_path) as tmp:
         with h5py.File(tmp, "w") as f:
-            _write_tree(f.create_group(f"traj_{seed}"), arrays)
+            write_tree(f.create_group(f"traj_{seed}"), arrays)
     episode = dict(episode_id=seed, episode_seed=seed, reset_kwargs=dict(seed=seed), **meta)
     return write_json(json_path, dict(egr_schema=dict(name=SCHEMA, version=SCHEMA_VERSION), env_info=env_info,
                                       episodes=[episode]))

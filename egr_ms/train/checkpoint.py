@@ -9,7 +9,6 @@ three methods' checkpoints differ in weights only, so inference costs the same (
 
 from __future__ import annotations
 
-import dataclasses
 import os
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -95,8 +94,3 @@ class PolicyRunner:
         tokens = self.policy.embed_sensors(b["float_images"])
         prefix = self.policy.embed_prefix(tokens, None, b["lang_tokens"], b["lang_mask"], b["state"])
         return self.action_norm.inverse(self.policy.sample_actions(prefix, noise=noise, generator=generator)).cpu()
-
-
-def config_dict(cfg) -> dict:
-    """A (nested) config dataclass as a plain dict, for checkpoints and comparisons."""
-    return dataclasses.asdict(cfg)

@@ -15,7 +15,7 @@ import json
 import math
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -57,15 +57,6 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 <= self.warmup_steps < self.steps:
             raise ValueError(f"warmup_steps must be in [0, steps={self.steps}), got {self.warmup_steps}")
-
-
-def config_from_dict(d: dict) -> TrainConfig:
-    """Inverse of ``dataclasses.asdict`` for a TrainConfig (as stored in checkpoints)."""
-    from egr_ms.objective import ModDropConfig
-
-    egr = dict(d["egr"], moddrop=ModDropConfig(**d["egr"]["moddrop"]))
-    rest = {k: v for k, v in d.items() if k not in ("policy", "egr")}
-    return TrainConfig(**rest, betas=tuple(d["betas"]), policy=PolicyConfig(**d["policy"]), egr=EGRConfig(**egr))
 
 
 class LossModule(torch.nn.Module):
@@ -176,17 +167,18 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
     dataset = DemoDataset(data, horizon=cfg.policy.chunk, sensors=cfg.policy.sensors)
     check_disjoint_from_benchmark(dataset, benchmark_dir)
     fingerprint = data_fingerprint(dataset)
-    if dataset[0]["state"].shape[0] != cfg.policy.state_dim:
-        raise ValueError(f"the data's state has {dataset[0]['state'].shape[0]} dims, the policy expects "
+    state_dim = dataset.episodes[0].state.shape[1]
+    if state_dim != cfg.policy.state_dim:
+        raise ValueError(f"the data's state has {state_dim} dims, the policy expects "
                          f"{cfg.policy.state_dim}")
     start, ckpt = 0, None
     if ckpt_path.exists():
         if not resume:
             raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
         ckpt = load_checkpoint(ckpt_path)
-        if ckpt["train_config"] != asdict(cfg):
-            diff = {k: (ckpt["train_config"].get(k), v) for k, v in asdict(cfg).items()
-                    if ckpt["train_config"].get(k) != v}
+        now, then = asdict(cfg), ckpt["train_config"]
+        diff = {k: (then.get(k), now.get(k)) for k in then.keys() | now.keys() if then.get(k) != now.get(k)}
+        if diff:
             raise CheckpointError(f"{ckpt_path} was trained with another config; differing (checkpoint, now): {diff}")
         if ckpt["data_fingerprint"] != fingerprint:
             raise CheckpointError(f"{ckpt_path} was trained on other data (fingerprint {ckpt['data_fingerprint']}, "
@@ -293,8 +285,3 @@ def _truncate_log(path: Path, step: int) -> None:
         w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
         w.writeheader()
         w.writerows(rows)
-
-
-def with_overrides(cfg: TrainConfig, **kw) -> TrainConfig:
-    """``cfg`` with top-level fields replaced (``None`` values ignored)."""
-    return replace(cfg, **{k: v for k, v in kw.items() if v is not None})
