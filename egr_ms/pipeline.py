@@ -2,6 +2,7 @@
 
 Usage:
     python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force] [--stages a,b]
+                              [--results results/<profile>]
 
 Stages, in order:
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
@@ -16,7 +17,9 @@ Stages, in order:
 - ``probe``: Suite 1 of each method under Gaussian blur, a corruption none trains with (``probe/<method>/``);
 - ``bench_train``: training-step and inference-time ratios of the methods (``bench_train.json``);
 - ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs) and the
-  headline beside the paper's numbers with a verdict on each claim (``report/study.md``).
+  headline beside the paper's numbers with a verdict on each claim (``report/study.md``);
+- ``publish``: copies the run's small files (tables, records, logs of numbers, plots; no demos, checkpoints or
+  snapshots) to ``results/<profile>/`` (``--results``), the folder the repository commits. It always runs.
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
@@ -187,6 +190,28 @@ def stage_report(out: Path, profile: Profile) -> Path:
     return Path(render(results, out / "report")["md"])
 
 
+PUBLISHED = {".json", ".jsonl", ".csv", ".md", ".tex", ".png", ".txt"}
+PUBLISH_MAX_BYTES = 2_000_000
+UNPUBLISHED = {"demos", "benchmark"}  # big, and rebuilt by the stages (the benchmark also ships in the package)
+
+
+def publish(out: Path, results: Path) -> list[Path]:
+    """Copy the small result files of the run in ``out`` to ``results`` (same layout); returns the copies."""
+    import shutil
+
+    copies = []
+    for src in sorted(out.rglob("*")):
+        rel = src.relative_to(out)
+        if (not src.is_file() or src.suffix not in PUBLISHED or rel.parts[0] in UNPUBLISHED
+                or src.stat().st_size > PUBLISH_MAX_BYTES):
+            continue
+        dst = results / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(src, dst)
+        copies.append(dst)
+    return copies
+
+
 def _study_methods() -> list[str]:
     from egr_ms.profiles import STUDY_METHODS
 
@@ -200,7 +225,7 @@ def _task_strips() -> list[str]:
 
 
 # stage -> (its output files relative to --out, the function that makes them)
-STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path, Profile], Path]]] = {
+STAGES: dict[str, tuple[Callable[[], list[str]] | None, Callable[[Path, Profile], Path] | None]] = {
     "sensors": (lambda: ["sensors.png"], stage_sensors),
     "evidence": (_task_strips, stage_evidence),
     "bench_env": (lambda: ["bench_env.json"], stage_bench_env),
@@ -212,6 +237,7 @@ STAGES: dict[str, tuple[Callable[[], list[str]], Callable[[Path, Profile], Path]
     "probe": (lambda: [f"probe/{m}/done.json" for m in _study_methods()], stage_probe),
     "bench_train": (lambda: ["bench_train.json"], stage_bench_train),
     "report": (lambda: ["report/report.md", "report/study.md"], stage_report),
+    "publish": (None, None),  # always runs, see main()
 }
 
 
@@ -221,6 +247,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default=None, help="folder for the stage outputs (default runs/<profile>)")
     parser.add_argument("--force", action="store_true", help="re-run stages whose output exists")
     parser.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all)")
+    parser.add_argument("--results", default=None, help="where publish copies the small files "
+                                                        "(default results/<profile>)")
     args = parser.parse_args(argv)
     try:
         profile = get_profile(args.profile)
@@ -233,6 +261,11 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {}
     for name, (outputs, run) in STAGES.items():
         if chosen is not None and name not in chosen:
+            continue
+        if name == "publish":
+            results = Path(args.results or f"results/{profile.name}")
+            summary[name] = ("ran", 0.0, results)
+            print(f"published {len(publish(out, results))} files to {results}")
             continue
         targets = [out / f for f in outputs()]
         if all(t.exists() for t in targets) and not args.force:

@@ -62,18 +62,21 @@ class Profile:
 
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M
-# parameter policy, a 16-step chunk (half the paper's 32: half the action tokens), a larger learning rate for
-# random initial weights, batch 32 (paper 288), one loader worker per run so two runs can share the 2 cores.
-CPU_TRAIN = TrainConfig(steps=2_000, batch_size=32, lr=3e-4, warmup_steps=100, num_workers=1, ckpt_every=250,
+# parameter policy, a 16-step chunk (half the paper's 32: half the action tokens), batch 32 (paper 288), one
+# loader worker per run so two runs can share the 2 cores. lr 1e-3 for random initial weights: on the quick
+# demos, vanilla at 4,000 steps reached L_flow 0.171 with 1e-3 against 0.207 with 3e-4, and 3/24 clean
+# rollouts against 1/24 (results/README.md, "Choosing the quick profile").
+CPU_TRAIN = TrainConfig(steps=2_500, batch_size=32, lr=1e-3, warmup_steps=100, num_workers=1, ckpt_every=250,
                         policy=PolicyConfig(chunk=16))
 
 
 PROFILES: dict[str, Profile] = {
     "paper": Profile("paper"),
-    # 2-hour budget on 2 CPU cores: ~12 k training frames collect in ~5 min
-    # quick: 5 segments per kind (of 28 NAV / 38 MAN / 10 touch) x their regimes x 3 trials, about 5 min per method
-"quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=12), train=CPU_TRAIN,
-                 evaluation=EvalConfig(trials=3, segments_per_kind=5, num_envs=1), parallel_runs=2),
+    # the README's main job, at most 2 hours on 2 CPU cores: 20 demos per task (~19 k frames, ~3 min),
+    # 2,500 steps for each of the 5 methods (two at a time, ~55 min), then every benchmark segment with each
+    # of its regimes: Suite 1, Suite 2 with 2 trials per (segment, regime) (paper: 20) and the blur probe
+    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=20), train=CPU_TRAIN,
+                     evaluation=EvalConfig(trials=2, segments_per_kind=None, num_envs=1), parallel_runs=2),
     # a first look in minutes: a handful of demos, a small candidate pool
     "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1),
                      train=replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0),

@@ -31,12 +31,20 @@ def test_evidence_strip_rejects_unknown_tasks(capsys):
     assert "unknown task 'EGR-PushBlok-v0' (did you mean 'EGR-PushBlock-v0'?)" in capsys.readouterr().err
 
 
-def test_pipeline_skips_stages_whose_outputs_exist(tmp_path, capsys):
+def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files(tmp_path, capsys):
+    out, results = tmp_path / "run", tmp_path / "results"
     for outputs, _ in pipeline.STAGES.values():
-        for rel in outputs():
-            path = tmp_path / rel
+        for rel in outputs() if outputs else []:
+            path = out / rel
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"ours_steps_per_s": 1.0, "stock_steps_per_s": 1.0, "ratio": 1.0})
                             if rel == "bench_env.json" else "{}")
-    summary = pipeline.main(["--out", str(tmp_path)])
-    assert {status for status, _, _ in summary.values()} == {"skipped (done)"}
+    (out / "train" / "egr" / "metrics.csv").write_text("step,loss\n")
+    (out / "demos" / "train").mkdir(parents=True)
+    (out / "demos" / "train" / "summary.json").write_text("{}")
+    (out / "report" / "big.png").write_bytes(b"0" * (pipeline.PUBLISH_MAX_BYTES + 1))
+    summary = pipeline.main(["--out", str(out), "--results", str(results)])
+    assert {status for name, (status, _, _) in summary.items() if name != "publish"} == {"skipped (done)"}
+    published = {p.relative_to(results).as_posix() for p in results.rglob("*") if p.is_file()}
+    assert {"bench_env.json", "eval/egr/done.json", "report/study.md", "train/egr/metrics.csv"} <= published
+    assert not any(p.startswith(("demos/", "benchmark/")) or p.endswith((".pt", "big.png")) for p in published)

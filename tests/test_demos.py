@@ -239,3 +239,19 @@ def test_benchmark_snapshot_restore_reproduces_the_segments_frames(demos, tmp_pa
     env.close()
     with pytest.raises(FileNotFoundError, match="no benchmark"):
         benchmark.load_benchmark(tmp_path / "nothing")
+
+
+def test_the_idle_wrist_sees_a_patterned_table_top(demos):
+    """A plain table top would make the idle wrist's view constant, and no corruption of it could change a policy:
+    the table's cells are what give that useless view structure that correlates with where the robot stands."""
+    src, _ = demos
+    seed = 100
+    meta = tj.read_meta(src / TASK / f"traj_{seed}.json")
+    nav, man = meta["episodes"][0]["segments"]
+    idle = "left_wrist" if man["arm"] == "right" else "right_wrist"
+    with h5py.File(src / TASK / f"traj_{seed}.h5") as f:
+        g = f[f"traj_{seed}/obs/sensor_data/{idle}"]
+        rgb, seg = g["rgb"][man["start"]], g["segmentation"][man["start"]][..., 0]
+    table = seg == nav["focal_ids"][0]
+    assert table.mean() > 0.3, "the idle wrist should look at the table top while the other arm works"
+    assert rgb[table].astype(float).std(0).mean() > 8.0

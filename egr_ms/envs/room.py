@@ -7,6 +7,8 @@ the GPU simulation is initialised). Colours of task objects come from ``TRAIN_PA
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import sapien
 import torch
@@ -43,6 +45,8 @@ ROOM_HALF = 3.0  # the room spans [-3, 3] m in x and y
 TABLE_HALF = (0.30, 0.60)
 TABLE_TOP = 0.55
 STANDOFF = 0.35
+QUAD_OBJ = Path(__file__).parent / "assets" / "quad.obj"
+TABLE_CELLS = (24, 48)  # 2.5 cm cells on the table top (x by y)
 
 
 def build_room(scene, stripe: float = 0.5) -> list[Actor]:
@@ -64,10 +68,32 @@ def _material(rgba) -> sapien.render.RenderMaterial:
     return sapien.render.RenderMaterial(base_color=list(rgba))
 
 
+def table_top_texture(cells: tuple[int, int] = TABLE_CELLS, seed: int = 0) -> np.ndarray:
+    """(rows, cols, 4) uint8 wood-tone cells, the same for every table and episode.
+
+    Why: a plain top makes the idle wrist's view constant, so corrupting it cannot change any policy and a
+    manipulation benchmark cannot show entanglement. With fixed, non-periodic cells that view encodes where
+    the base stands relative to the table: information that correlates with the actions (the parking error is
+    as large as the objects' offsets) but that the evidence score rightly calls useless.
+    """
+    rng = np.random.default_rng(seed)
+    tone = rng.uniform(0.35, 1.6, size=cells)[..., None] * np.array(WOOD[:3])
+    rgb = np.clip(tone, 0, 1) * 255
+    return np.concatenate([rgb, np.full((*cells, 1), 255.0)], -1).astype(np.uint8)
+
+
+def _table_top_material() -> sapien.render.RenderMaterial:
+    material = sapien.render.RenderMaterial(base_color=[1, 1, 1, 1])
+    material.base_color_texture = sapien.render.RenderTexture2D(table_top_texture(), "R8G8B8A8Unorm",
+                                                                 filter_mode="nearest")
+    return material
+
+
 def build_compound(scene, name: str, boxes: list[tuple[list[float], list[float]]], color=WOOD,
-                   body_type: str = "kinematic", collision: bool = True) -> Actor:
-    """One actor from several boxes, each (half_size, centre) in the actor frame."""
-    builder = scene.create_actor_builder()
+                   body_type: str = "kinematic", collision: bool = True, builder=None) -> Actor:
+    """One actor from several boxes, each (half_size, centre) in the actor frame (``builder``: one that already
+    holds other visuals)."""
+    builder = builder or scene.create_actor_builder()
     for half, centre in boxes:
         pose = sapien.Pose(centre)
         if collision:
@@ -85,7 +111,10 @@ def build_table(scene, name: str, half: tuple[float, float], height: float, colo
     for sx in (-1, 1):
         for sy in (-1, 1):
             boxes.append(([leg, leg, (height - 0.04) / 2], [sx * (hx - leg), sy * (hy - leg), (height - 0.04) / 2]))
-    return build_compound(scene, name, boxes, color)
+    builder = scene.create_actor_builder()  # the patterned top: a textured square 1 mm over the top's surface
+    builder.add_visual_from_file(str(QUAD_OBJ), sapien.Pose([0, 0, height + 0.001]), scale=(2 * hx, 2 * hy, 1),
+                                 material=_table_top_material())
+    return build_compound(scene, name, boxes, color, builder=builder)
 
 
 def build_bin(scene, name: str, half: float = 0.09, height: float = 0.08, color=(0.3, 0.3, 0.35, 1)) -> Actor:
