@@ -71,7 +71,9 @@ CPU_TRAIN = TrainConfig(steps=2_500, batch_size=32, lr=1e-3, warmup_steps=100, n
 
 
 PROFILES: dict[str, Profile] = {
-    "paper": Profile("paper"),
+    # the paper's sizes. lr: the paper's 2.5e-5 is for LoRA adapters on a pretrained model; our policy starts
+    # from random weights, and at batch 32 1e-3 beat 3e-4 (CPU_TRAIN); not measured at batch 288
+    "paper": Profile("paper", train=replace(TrainConfig(), lr=1e-3)),
     # the README's main job, at most 2 hours on 2 CPU cores: 20 demos per task (~19 k frames, ~3 min),
     # 2,500 steps for each of the 5 methods (two at a time, ~55 min), then every benchmark segment with each
     # of its regimes: Suite 1, Suite 2 with 2 trials per (segment, regime) (paper: 20) and the blur probe

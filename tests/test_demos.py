@@ -255,3 +255,21 @@ def test_the_idle_wrist_sees_a_patterned_table_top(demos):
     table = seg == nav["focal_ids"][0]
     assert table.mean() > 0.3, "the idle wrist should look at the table top while the other arm works"
     assert rgb[table].astype(float).std(0).mean() > 8.0
+
+
+def test_the_plain_tables_control_drops_only_the_pattern(monkeypatch):
+    import gymnasium as gym
+    import sapien
+
+    from egr_ms.envs import room
+
+    def table_shapes() -> int:
+        env = gym.make(TASK)
+        body = env.unwrapped.table._objs[0].find_component_by_type(sapien.render.RenderBodyComponent)
+        n = len(body.render_shapes)
+        env.close()
+        return n
+
+    patterned = table_shapes()
+    monkeypatch.setenv(room.PLAIN_TABLES_ENV, "1")
+    assert table_shapes() == patterned - 1  # the top, legs and collision shapes stay

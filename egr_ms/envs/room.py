@@ -7,6 +7,7 @@ the GPU simulation is initialised). Colours of task objects come from ``TRAIN_PA
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -46,6 +47,7 @@ TABLE_HALF = (0.30, 0.60)
 TABLE_TOP = 0.55
 STANDOFF = 0.35
 QUAD_OBJ = Path(__file__).parent / "assets" / "quad.obj"
+PLAIN_TABLES_ENV = "EGR_PLAIN_TABLES"  # "1": plain table tops, for the control run (scripts/texture_control.sh)
 TABLE_CELLS = (24, 48)  # 2.5 cm cells on the table top (x by y)
 
 
@@ -111,9 +113,10 @@ def build_table(scene, name: str, half: tuple[float, float], height: float, colo
     for sx in (-1, 1):
         for sy in (-1, 1):
             boxes.append(([leg, leg, (height - 0.04) / 2], [sx * (hx - leg), sy * (hy - leg), (height - 0.04) / 2]))
-    builder = scene.create_actor_builder()  # the patterned top: a textured square 1 mm over the top's surface
-    builder.add_visual_from_file(str(QUAD_OBJ), sapien.Pose([0, 0, height + 0.001]), scale=(2 * hx, 2 * hy, 1),
-                                 material=_table_top_material())
+    builder = scene.create_actor_builder()
+    if os.environ.get(PLAIN_TABLES_ENV) != "1":  # the patterned top: a textured square 1 mm over the top's surface
+        builder.add_visual_from_file(str(QUAD_OBJ), sapien.Pose([0, 0, height + 0.001]), scale=(2 * hx, 2 * hy, 1),
+                                     material=_table_top_material())
     return build_compound(scene, name, boxes, color, builder=builder)
 
 
