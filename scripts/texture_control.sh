@@ -4,9 +4,13 @@
 # Needs a finished quick run (bash scripts/quick.sh) for its benchmark and its vanilla records.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+RUN=runs/texture_control QUICK=runs/quick
+for need in "$QUICK/benchmark/benchmark.json" results/quick/eval/vanilla/suite1.jsonl; do
+    [ -f "$need" ] || { echo "texture_control: $need is missing; run bash scripts/quick.sh first" >&2; exit 2; }
+done
 bash scripts/setup.sh
 export EGR_PLAIN_TABLES=1 OMP_NUM_THREADS=1
-PY=.venv/bin/python RUN=runs/texture_control QUICK=runs/quick
+PY=.venv/bin/python
 $PY -m egr_ms.collect --task all --episodes 20 --seed 0 --out "$RUN/demos/train" --num-workers 2
 $PY -m egr_ms.train --profile quick --data "$RUN/demos/train" --out "$RUN/train/vanilla_plain" \
     $([ -f "$RUN/train/vanilla_plain/checkpoint.pt" ] && echo --resume)
