@@ -105,6 +105,22 @@ def test_resume_after_a_crash_redoes_only_the_unfinished_episode(demos, tmp_path
     assert tj.list_episodes(out / TASK) == [100, 101] and not (out / TASK / "traj_102.h5").exists()
 
 
+def test_an_episode_does_not_depend_on_what_its_process_ran_before(demos, tmp_path):
+    """Seed 101 recorded in a new env equals the fixture's, which ran after seed 100 in the same scene (with a plain
+    reset the cup, block and arm drift apart: demos from 1 and 2 collection workers differed)."""
+    import gymnasium as gym
+
+    src, _ = demos
+    env = gym.make(TASK, obs_mode=col.OBS_MODE, control_mode=col.CONTROL_MODE)
+    try:
+        assert col.record_episode(env, TASK, 101, tmp_path)["success"]
+    finally:
+        env.close()
+    with h5py.File(src / TASK / "traj_101.h5") as a, h5py.File(tmp_path / "traj_101.h5") as b:
+        for key in ("actions", "obs/agent/qpos", "env_states/actors/block", "obs/sensor_data/head/rgb", "evidence"):
+            assert np.array_equal(a[f"traj_101/{key}"][()], b[f"traj_101/{key}"][()]), key
+
+
 def test_failed_episodes_are_counted_not_kept_and_not_retried(demos, tmp_path, monkeypatch):
     calls = []
 

@@ -80,9 +80,10 @@ def state_tensors(state: dict, batch: int = 1) -> dict:
 
 def restore(env, seg: BenchmarkSegment) -> dict:
     """Reset ``env`` (unwrapped, one scene) with the episode's seed and restore the segment's first frame;
-    returns its observation. The reset rebuilds the scene (``reconfigure``): a plain reset keeps PhysX's contact
-    caches from earlier episodes, and the same actions then drift by millimetres within 20 steps."""
-    env.reset(seed=seg.seed, options={"reconfigure": True})
+    returns its observation. The reset rebuilds the scene (``egr_ms.envs.fresh_reset``)."""
+    from egr_ms.envs import fresh_reset
+
+    fresh_reset(env, seg.seed)
     env.set_state_dict(state_tensors(seg.state(), env.num_envs))
     return env.get_obs()
 

@@ -95,12 +95,13 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path) -> dict:
     Returns ``success``, ``frames`` (observations written, 0 on failure) and ``seconds``.
     """
     from egr_ms.demos.experts import expert_class
+    from egr_ms.envs import fresh_reset
 
     t0 = time.perf_counter()
     u = env.unwrapped
     expert = expert_class(task_id)(u)
     rec = EpisodeRecorder(u)
-    obs, info = u.reset(seed=seed)
+    obs, info = fresh_reset(u, seed)  # the episode must not depend on what this worker ran before
     expert.reset()
     rec.frame(obs, info)
     horizon = env_info(task_id)["max_episode_steps"]

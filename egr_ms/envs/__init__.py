@@ -13,4 +13,14 @@ def check_task_id(task_id: str) -> str:
     return check_choice("task", task_id, TASK_IDS)
 
 
-__all__ = ["TASK_IDS", "SCENE_IDS", "check_task_id"]
+def fresh_reset(env, seed: int) -> tuple[dict, dict]:
+    """Reset ``env`` (unwrapped) with ``seed`` in a rebuilt scene (``reconfigure``); returns ``(obs, info)``.
+
+    A plain reset keeps PhysX's contact caches of the episodes the scene ran before, and the same actions then
+    drift by millimetres within 20 steps: an episode would depend on which process ran it after what (measured:
+    demos collected by 1 and 2 workers differed). The rebuild costs ~0.2 s.
+    """
+    return env.reset(seed=seed, options={"reconfigure": True})
+
+
+__all__ = ["TASK_IDS", "SCENE_IDS", "check_task_id", "fresh_reset"]

@@ -46,7 +46,9 @@ def rollout(env, expert: Expert, seed: int, max_steps: int, on_step=None) -> dic
     ``on_step(obs, action, info)`` is called after every step (the collector records there). Returns
     ``success`` (bool), ``steps`` and the last ``segment``.
     """
-    obs, info = env.reset(seed=seed)
+    from egr_ms.envs import fresh_reset
+
+    obs, info = fresh_reset(env, seed)
     expert.reset()
     steps = 0
     while steps < max_steps and not bool(info["success"].all()):
