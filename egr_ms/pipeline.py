@@ -19,7 +19,8 @@ Stages, in order:
 - ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs) and the
   headline beside the paper's numbers with a verdict on each claim (``report/study.md``);
 - ``publish``: copies the run's small files (tables, records, logs of numbers, plots; no demos, checkpoints or
-  snapshots) to ``results/<profile>/`` (``--results``), the folder the repository commits. It always runs.
+  snapshots) to ``results/<profile>/`` (``--results``), the folder the repository commits, and removes what an
+  earlier publish put there that the run no longer has (``published.txt``). It always runs.
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
 """
 
@@ -195,10 +196,20 @@ PUBLISH_MAX_BYTES = 2_000_000
 UNPUBLISHED = {"demos", "benchmark"}  # big, and rebuilt by the stages (the benchmark also ships in the package)
 
 
+PUBLISH_MANIFEST = "published.txt"
+
+
 def publish(out: Path, results: Path) -> list[Path]:
-    """Copy the small result files of the run in ``out`` to ``results`` (same layout); returns the copies."""
+    """Copy the small result files of the run in ``out`` to ``results`` (same layout); returns the copies.
+
+    ``results/published.txt`` lists what was copied; a file an earlier publish copied that this run no longer has
+    is removed, so ``results`` is exactly the run's (files put there by hand are left alone)."""
     import shutil
 
+    from egr_ms.fileio import atomic_path
+
+    manifest = results / PUBLISH_MANIFEST
+    before = set(manifest.read_text().split()) if manifest.exists() else set()
     copies = []
     for src in sorted(out.rglob("*")):
         rel = src.relative_to(out)
@@ -209,6 +220,11 @@ def publish(out: Path, results: Path) -> list[Path]:
         dst.parent.mkdir(parents=True, exist_ok=True)
         shutil.copyfile(src, dst)
         copies.append(dst)
+    now = [c.relative_to(results).as_posix() for c in copies]
+    for stale in sorted(before - set(now)):
+        (results / stale).unlink(missing_ok=True)
+    with atomic_path(manifest) as tmp:
+        tmp.write_text("".join(f"{r}\n" for r in now))
     return copies
 
 

@@ -48,3 +48,9 @@ def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files
     published = {p.relative_to(results).as_posix() for p in results.rglob("*") if p.is_file()}
     assert {"bench_env.json", "eval/egr/done.json", "report/study.md", "train/egr/metrics.csv"} <= published
     assert not any(p.startswith(("demos/", "benchmark/")) or p.endswith((".pt", "big.png")) for p in published)
+    # a re-run whose run no longer has a file removes the stale copy, but not a file put there by hand
+    (out / "train" / "egr" / "metrics.csv").unlink()
+    (results / "NOTES.md").write_text("mine")
+    pipeline.main(["--out", str(out), "--results", str(results), "--stages", "publish"])
+    assert not (results / "train" / "egr" / "metrics.csv").exists() and (results / "NOTES.md").exists()
+    assert (results / "report" / "study.md").exists()

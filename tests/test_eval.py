@@ -282,6 +282,22 @@ def test_report_renders_the_expected_tables(tmp_path):
         report.render([tmp_path / "egr", tmp_path / "egr2"], tmp_path / "rep2")
 
 
+def test_entanglement_counts_a_significant_suite2_success_drop(tmp_path):
+    """6 MAN segments: NoUseless takes vanilla from 3 to 1 success of 4 everywhere (p = 2^-6), UsefulOnly changes
+    nothing (p = 1): entanglement shows in one cell of two."""
+    from egr_ms.eval.study import study_markdown
+
+    wins = {"Clean": 3, "NoUseless": 1, "UsefulOnly": 3}
+    recs = [dict(suite=2, ckpt_id="id_v", ckpt="v.pt", method="vanilla", segment=f"man{i}", kind="MAN", regime=reg,
+                 trial=k, success=k < w, ec=None, dist=0.1) for reg, w in wins.items() for i in range(6)
+            for k in range(4)]
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    md = study_markdown([tmp_path / "v"])
+    assert ("**holds in part** (1 of 2 cells). MAN/NoUseless: Suite 1 not run, Suite 2 SR -50.0 points "
+            "(p = 0.016, 6 segments); MAN/UsefulOnly: Suite 1 not run, Suite 2 SR +0.0 points (p = 1.000") in md
+
+
 def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path):
     from egr_ms.eval.study import study_markdown
 
@@ -295,5 +311,5 @@ def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path
     assert "3. *Clean success is not hurt* (EGR within 5 points of vanilla): **holds**" in md
     assert "4. *Zero inference overhead*: **holds** (inference time EGR / vanilla = 1.020" in md
     # all 4 segments rise, but 4 pairs cannot reach p < 0.05 one-sided (the smallest p is 1/16): not claimed
-    assert "**does not hold** (0 of 1 cells). MAN/NoUseless: +60.0% (p = 0.062)" in md
+    assert "**does not hold** (0 of 1 cells). MAN/NoUseless: Suite 1 +60.0% (p = 0.062), Suite 2 not run." in md
     assert "2. *EGR raises corrupted-input success" in md and "**not measurable**. no EGR records" in md

@@ -4,8 +4,8 @@ Computed from the result records only (``report.load_records``), like the report
 ``PAPER_SUITE2`` are the paper's Tables 1 and 2 (BEHAVIOR-1K, pi0.5 fine-tuned with LoRA; NAV n = 11,
 MAN n = 36). The claims checked, each with the numbers that decide it:
 
-1. entanglement: vanilla's action deviation rises when only useless sensors are corrupted (Suite 1 Ratio > 0 on
-   NoUseless, UsefulOnly, SingleUseful) and its success falls (Suite 2 SR below Clean);
+1. entanglement: when only useless sensors are corrupted (NoUseless, UsefulOnly, SingleUseful), vanilla's action
+   deviation rises (Suite 1 Ratio > 0) or its success falls (Suite 2 SR below Clean), significantly in a cell;
 2. EGR improves success under NoUseless / UsefulOnly / SingleUseful over vanilla and over ModDrop (one-sided
    paired Wilcoxon on per-segment SR, p < 0.05);
 3. Clean success is not hurt (EGR's Clean SR at least vanilla's minus one trial's worth);
@@ -35,6 +35,7 @@ PAPER_SUITE2 = {("NAV", "Clean"): {"vanilla": 42.27, "moddrop": 40.00, "egr": 40
 PANELS = (("NAV", "Clean"), ("NAV", "SingleUseful"), ("MAN", "Clean"), ("MAN", "NoUseless"), ("MAN", "UsefulOnly"),
           ("touch", "Clean"), ("touch", "SingleUseful"), ("touch", "RealDistractor"))
 CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
+USELESS_CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful")  # only sensors without task evidence corrupted
 
 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
@@ -93,7 +94,7 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
                        if m in r else "—" for m in methods],
                      " / ".join(f"{paper[m]:+.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
     lines += [tables.markdown_table(header, rows), "", "## The paper's claims, checked here", ""]
-    lines += _claims(sr, s1_ratio, inference_ratio)
+    lines += _claims(sr, s1_ratio, inference_ratio, s2)
     return "\n".join(lines) + "\n"
 
 
@@ -102,22 +103,40 @@ def _verdict(ok: bool | str | None) -> str:
             None: "**not measurable**"}[ok]
 
 
-def _claims(sr: dict, s1: dict, inference_ratio: float | None) -> list[str]:
+def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float] | None:
+    """Vanilla's Suite 2 SR change from Clean to ``regime`` (points, mean over the segments run in both), the
+    segment count and the one-sided paired Wilcoxon p that the regime lowers the per-segment SR; None if unrun."""
+    per = {}
+    for reg in ("Clean", regime):
+        per[reg] = _by_segment(records, kind, reg)[1].get("vanilla", {})
+    common = sorted(set(per["Clean"]) & set(per[regime]))
+    if not common:
+        return None
+    clean, corrupt = (_segment_values({s: per[reg][s] for s in common}, "success") for reg in ("Clean", regime))
+    return float(corrupt.mean() - clean.mean()), len(common), stats.wilcoxon_one_sided(corrupt, clean, "less").pvalue
+
+
+def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[dict]) -> list[str]:
     out = []
-    # 1. entanglement in vanilla
-    cells = {k: v["vanilla"] for k, v in s1.items() if "vanilla" in v and k[1] != "RealDistractor"}
-    drops = {}
-    for (kind, regime), vals in sr.items():
-        if regime in CORRUPTED and "vanilla" in vals and (kind, "Clean") in sr and "vanilla" in sr[kind, "Clean"]:
-            drops[kind, regime] = float(sr[kind, "Clean"]["vanilla"].mean() - vals["vanilla"].mean())
-    rising = sum(r > 0 and p < 0.05 for r, _, p in cells.values())
-    ok = None if not cells else (True if rising == len(cells) else (False if rising == 0 else "partly"))
-    s1_text = "; ".join(f"{k}/{r}: {v[0]:+.1f}% (p = {v[2]:.3f})" for (k, r), v in cells.items())
-    s2_text = "; ".join(f"{k}/{r}: {v:+.1f} points" for (k, r), v in drops.items()) or "none measured"
-    out.append(f"1. *Vanilla is entangled*: corrupting sensors the segment does not need raises its action deviation "
-               f"(Suite 1 Ratio > 0, one-sided Wilcoxon on per-segment Delta, p < 0.05) in NoUseless, UsefulOnly and "
-               f"SingleUseful: {_verdict(ok)} ({rising} of {len(cells)} cells). {s1_text}. Suite 2 SR drop from "
-               f"Clean (vanilla): {s2_text}.")
+    # 1. entanglement in vanilla: either suite, per cell
+    s1_cells = {k: v["vanilla"] for k, v in s1.items() if "vanilla" in v and k[1] in USELESS_CORRUPTED}
+    s2_cells = {k: v for k in sr if k[1] in USELESS_CORRUPTED and (v := _vanilla_sr_change(s2_records, *k))}
+    cells = sorted(set(s1_cells) | set(s2_cells), key=PANELS.index)
+    shown = [k for k in cells if (k in s1_cells and s1_cells[k][0] > 0 and s1_cells[k][2] < 0.05)
+             or (k in s2_cells and s2_cells[k][0] < 0 and s2_cells[k][2] < 0.05)]
+    ok = None if not cells else (True if len(shown) == len(cells) else (False if not shown else "partly"))
+
+    def cell_text(k: tuple[str, str]) -> str:
+        a = f"Suite 1 {s1_cells[k][0]:+.1f}% (p = {s1_cells[k][2]:.3f})" if k in s1_cells else "Suite 1 not run"
+        b = (f"Suite 2 SR {s2_cells[k][0]:+.1f} points (p = {s2_cells[k][2]:.3f}, {s2_cells[k][1]} segments)"
+             if k in s2_cells else "Suite 2 not run")
+        return f"{k[0]}/{k[1]}: {a}, {b}"
+
+    out.append(f"1. *Vanilla is entangled*: corrupting only sensors the segment does not need raises its action "
+               f"deviation (Suite 1 Ratio > 0, one-sided Wilcoxon on per-segment Delta, p < 0.05) or lowers its "
+               f"success (Suite 2 SR below Clean, one-sided paired Wilcoxon over segments, p < 0.05) in "
+               f"NoUseless, UsefulOnly and SingleUseful: {_verdict(ok)} ({len(shown)} of {len(cells)} cells). "
+               + "; ".join(cell_text(k) for k in cells) + ".")
     # 2. EGR beats the baselines under corruption
     tests = []
     for (kind, regime), vals in sr.items():
