@@ -209,7 +209,7 @@ def publish(out: Path, results: Path) -> list[Path]:
     from egr_ms.fileio import atomic_path
 
     manifest = results / PUBLISH_MANIFEST
-    before = set(manifest.read_text().split()) if manifest.exists() else set()
+    before = set(manifest.read_text().splitlines()) if manifest.exists() else set()  # one path a line
     copies = []
     for src in sorted(out.rglob("*")):
         rel = src.relative_to(out)

@@ -106,9 +106,7 @@ def _verdict(ok: bool | str | None) -> str:
 def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float] | None:
     """Vanilla's Suite 2 SR change from Clean to ``regime`` (points, mean over the segments run in both), the
     segment count and the one-sided paired Wilcoxon p that the regime lowers the per-segment SR; None if unrun."""
-    per = {}
-    for reg in ("Clean", regime):
-        per[reg] = _by_segment(records, kind, reg)[1].get("vanilla", {})
+    per = {reg: _by_segment(records, kind, reg)[1].get("vanilla", {}) for reg in ("Clean", regime)}
     common = sorted(set(per["Clean"]) & set(per[regime]))
     if not common:
         return None
