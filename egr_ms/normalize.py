@@ -41,12 +41,20 @@ class QuantileNormalizer:
         self.q01, self.q99 = q01.float(), q99.float()
 
     @classmethod
-    def fit(cls, x: torch.Tensor) -> QuantileNormalizer:
-        """Fit from any (..., D) tensor, all leading dimensions pooled."""
+    def fit(cls, x: torch.Tensor, min_span: float = 0.0) -> QuantileNormalizer:
+        """Fit from any (..., D) tensor, all leading dimensions pooled. ``min_span`` widens a narrower q01..q99
+        range about its centre to that width, so no dimension is magnified more than 2 / min_span.
+
+        >>> n = QuantileNormalizer.fit(torch.tensor([[0.0], [0.1]]), min_span=1.0)
+        >>> [round(v, 3) for v in n.q01.tolist() + n.q99.tolist()]
+        [-0.45, 0.55]
+        """
         flat = x.reshape(-1, x.shape[-1]).float()
         if flat.shape[0] == 0:
             raise ValueError("cannot fit a normalizer to an empty tensor")
-        return cls(quantile(flat, 0.01), quantile(flat, 0.99))
+        q01, q99 = quantile(flat, 0.01), quantile(flat, 0.99)
+        mid, half = (q01 + q99) / 2, ((q99 - q01) / 2).clamp_min(min_span / 2)
+        return cls(mid - half, mid + half)
 
     def _scale(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         if x.shape[-1] != self.q01.shape[0]:

@@ -9,7 +9,7 @@ with v the velocity at the clean pass's own x_t and t, and C_m = ``corruption.tr
 G multiplies both regularisers (it "disables both regularization losses on search frames"), never L_flow.
 Importance sampling (Eq. 5, appendix D): per sample draw m* ~ w[b] / W_b with W_b = sum_m w[b,m] and estimate
 G_b W_b d(v(o_b), v(corrupted_b(m*))); when W_b = 0 the draw is uniform and the contribution is 0. Unbiased, and
-one corrupted pass per regulariser instead of |M| (``tests/test_objective.py`` checks the expectation).
+one corrupted row per sample and regulariser instead of |M| (``tests/test_objective.py`` checks the expectation).
 
 Choices where the paper is not explicit:
 - Scale. The paper writes sums and a squared L2 norm; d is the mean squared difference over the chunk's valid
@@ -27,9 +27,11 @@ Choices where the paper is not explicit:
 
 Efficiency, none of which changes the value of the loss (tests compare against the unskipped computation):
 the clean pass's velocity is both L_flow's prediction and the consistency target; rows whose weight (gate
-included) is zero run no corrupted pass; a corrupted pass re-encodes only the sensors it corrupts and reuses the
-clean sensor tokens of the others (the backbone over the prefix re-runs, see ``policy``); corruption is drawn
-for the whole batch before rows are chosen, so skipping rows changes no random draw.
+included) is zero run no corrupted pass; L_inv's and L_suff's corrupted rows are stacked on the batch dimension
+and run as one pass (one backbone and one action-expert call instead of two: fewer, larger matrix products); a
+corrupted pass re-encodes only the sensors it corrupts and reuses the clean sensor tokens of the others (the
+backbone over the prefix re-runs, see ``policy``); corruption is drawn for the whole batch before rows are
+chosen, so skipping rows changes no random draw.
 """
 
 from __future__ import annotations
@@ -125,6 +127,33 @@ def sample_sensor(w: torch.Tensor, generator: torch.Generator | None = None) -> 
 
 # (rows (K,), sensors (K,)) -> loss (K,) of sensor sensors[k] on sample rows[k]
 PairLoss = Callable[[torch.Tensor, torch.Tensor], torch.Tensor]
+# (rows (K,), sensors (K,), coefficients (K,)): the (sample, sensor) pairs an estimate evaluates, and their weights
+Pairs = tuple[torch.Tensor, torch.Tensor, torch.Tensor]
+
+
+def sampled_pairs(w: torch.Tensor, generator: torch.Generator | None = None, skip_zero: bool = True) -> Pairs:
+    """The IS estimate's pairs (b, m*_b), m*_b ~ w[b] / W_b, with coefficients W_b.
+
+    skip_zero: keep only rows with W_b > 0 (the others contribute 0 either way); the draw is made for every row
+    first, so skipping changes no random draw.
+    """
+    idx, W = sample_sensor(w, generator)
+    rows = (W > 0).nonzero().squeeze(1) if skip_zero else torch.arange(w.shape[0], device=w.device)
+    return rows, idx[rows], W[rows]
+
+
+def all_pairs(w: torch.Tensor, skip_zero: bool = True) -> Pairs:
+    """The exact sum's pairs: every (b, m) (with w > 0 if skip_zero), with coefficients w[b, m]."""
+    rows, sensors = (w > 0 if skip_zero else torch.ones_like(w, dtype=torch.bool)).nonzero(as_tuple=True)
+    return rows, sensors, w[rows, sensors]
+
+
+def pair_sum(b: int, rows: torch.Tensor, coef: torch.Tensor, losses: torch.Tensor) -> torch.Tensor:
+    """Per-sample sum (b,) of coef[k] * losses[k] over the pairs k of each sample rows[k] (zeros for no pair)."""
+    out = torch.zeros(b, dtype=coef.dtype, device=coef.device)
+    if rows.numel() == 0:
+        return out
+    return out.index_add(0, rows, coef * losses)
 
 
 def importance_sampled(w: torch.Tensor, pair_loss: PairLoss, generator: torch.Generator | None = None,
@@ -133,21 +162,14 @@ def importance_sampled(w: torch.Tensor, pair_loss: PairLoss, generator: torch.Ge
 
     skip_zero: evaluate only rows with W_b > 0 (the others contribute 0 either way).
     """
-    idx, W = sample_sensor(w, generator)
-    rows = (W > 0).nonzero().squeeze(1) if skip_zero else torch.arange(w.shape[0], device=w.device)
-    out = torch.zeros(w.shape[0], dtype=w.dtype, device=w.device)
-    if rows.numel() == 0:
-        return out
-    return out.index_add(0, rows, W[rows] * pair_loss(rows, idx[rows]))
+    rows, sensors, coef = sampled_pairs(w, generator, skip_zero)
+    return pair_sum(w.shape[0], rows, coef, pair_loss(rows, sensors) if rows.numel() else coef)  # no empty call
 
 
 def full_sum(w: torch.Tensor, pair_loss: PairLoss, skip_zero: bool = True) -> torch.Tensor:
     """Per-sample exact sum (B,) of w[b,m] loss[b,m], from one pair_loss call on every (b, m) with w > 0."""
-    rows, sensors = (w > 0 if skip_zero else torch.ones_like(w, dtype=torch.bool)).nonzero(as_tuple=True)
-    out = torch.zeros(w.shape[0], dtype=w.dtype, device=w.device)
-    if rows.numel() == 0:
-        return out
-    return out.index_add(0, rows, w[rows, sensors] * pair_loss(rows, sensors))
+    rows, sensors, coef = all_pairs(w, skip_zero)
+    return pair_sum(w.shape[0], rows, coef, pair_loss(rows, sensors) if rows.numel() else coef)  # no empty call
 
 
 def sample_sensor_subset(b: int, m: int, p: float, generator: torch.Generator | None = None,
@@ -167,43 +189,60 @@ def sample_sensor_subset(b: int, m: int, p: float, generator: torch.Generator | 
 def corrupted_velocity(policy: FlowPolicy, batch: Mapping, tokens: Mapping[str, torch.Tensor],
                        corrupted: Mapping[str, torch.Tensor], pattern: torch.Tensor, rows: torch.Tensor,
                        x_t: torch.Tensor, t: torch.Tensor, reencode_all: bool = False,
-                       clean: Mapping[str, torch.Tensor] | None = None) -> torch.Tensor:
+                       clean: Mapping[str, torch.Tensor] | None = None,
+                       source: torch.Tensor | None = None) -> torch.Tensor:
     """Velocity (K, H, A) of samples ``rows`` (K,) with sensor i replaced by ``corrupted[i]`` where pattern[k, i].
 
-    tokens: the clean pass's sensor tokens {sensor: (B, N_m, D)}; corrupted: {sensor: (B, 3, H, W)}, the whole
-    batch's corrupted images; x_t, t: the clean pass's (B, H, A) and (B,). Only the corrupted sensors of each row
-    are re-encoded; ``reencode_all`` (with the clean float images ``clean``) re-encodes everything instead, the
+    tokens: the clean pass's sensor tokens {sensor: (B, N_m, D)}; corrupted: {sensor: (B', 3, H, W)}, corrupted
+    images of which row k takes ``corrupted[s][source[k]]`` (source defaults to rows: B' = B, the whole batch's
+    corrupted images); x_t, t: the clean pass's (B, H, A) and (B,). Only the corrupted sensors of each row are
+    re-encoded; ``reencode_all`` (with the clean float images ``clean``) re-encodes everything instead, the
     reference the tests compare against.
     """
+    source = rows if source is None else source
     new = {}
     for i, s in enumerate(policy.cfg.sensors):
         hit = pattern[:, i]  # (K,)
         if reencode_all:
-            imgs = torch.where(hit[:, None, None, None], corrupted[s][rows], clean[s][rows])
+            imgs = torch.where(hit[:, None, None, None], corrupted[s][source], clean[s][rows])
             new[s] = policy.embed_sensors({s: imgs})[s]
             continue
         sel = hit.nonzero().squeeze(1)
         new[s] = tokens[s][rows]
         if sel.numel():
-            new[s] = new[s].index_copy(0, sel, policy.embed_sensors({s: corrupted[s][rows[sel]]})[s])
+            new[s] = new[s].index_copy(0, sel, policy.embed_sensors({s: corrupted[s][source[sel]]})[s])
     image_mask = batch.get("image_mask")  # corrupted sensors keep image_mask True (Table 1, set_mask False)
     prefix = policy.embed_prefix(new, None if image_mask is None else image_mask[rows], batch["lang_tokens"][rows],
                                  batch["lang_mask"][rows], batch["state"][rows])
     return policy.velocity(prefix, x_t[rows], t[rows])
 
 
+def extra_flow_loss(policy: FlowPolicy, prefix, actions: torch.Tensor, amask: torch.Tensor, k: int,
+                    g: torch.Generator | None) -> torch.Tensor:
+    """The flow loss of ``k`` more (noise, time) draws per sample, against the samples' one prefix."""
+    b, dev = actions.shape[0], actions.device
+    rows = torch.arange(b, device=dev).repeat(k)
+    a = actions[rows]
+    noise, t = randn(a.shape, g, dev), sample_time(a.shape[0], g, dev)
+    v = policy.velocity(prefix.select(rows), interpolate(a, noise, t), t)
+    return masked_mse(v, flow_target(a, noise), amask[rows])
+
+
 def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: EGRConfig | None = None,
                   generator: torch.Generator | None = None, *, skip_zero: bool = True,
-                  reencode_all: bool = False) -> tuple[torch.Tensor, dict[str, float]]:
+                  reencode_all: bool = False, flow_samples: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one collated batch for ``method`` in METHODS; returns (loss, metrics).
 
     batch: images {sensor: uint8 (B, H, W, 3)}, state (B, S), lang_tokens (B, L) long, lang_mask (B, L) bool,
     actions (B, H, A) and state already normalised, action_mask (B, H) bool, evidence (B, M) in sensor order,
     gate (B,) bool; optional image_mask (B, M) bool. metrics: loss, L_flow, L_inv, L_suff (0 outside EGR),
     inv_active / suff_active (fraction of (sample, sensor) pairs with a nonzero gated weight), gate_frac,
-    corrupted_passes (velocity calls on corrupted inputs: at most one per term; "full" batches all of a term's
-    active (sample, sensor) pairs into its one call, the compute of the paper's |M| passes) and corrupted_rows
-    (samples in those calls).
+    corrupted_passes (velocity calls on corrupted inputs: at most one, both terms' rows stacked in it; "full"
+    batches all of a term's active (sample, sensor) pairs into it, the compute of the paper's |M| passes) and
+    corrupted_rows (samples in that call).
+
+    ``flow_samples`` K > 1 averages L_flow over K (noise, time) draws per sample against the one prefix (the
+    consistency terms use the first draw). The extra draws come after every other draw, so K = 1 is unchanged.
     """
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
@@ -235,26 +274,36 @@ def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: EGRConfi
             raise ValueError(f"evidence has {batch['evidence'].shape[1]} columns for sensors {sensors}")
         target = v_clean.detach() if cfg.detach_clean else v_clean
         w_inv, w_suff = regulariser_weights(batch["evidence"], batch["gate"], cfg)
-        for name, w, lam in (("inv", w_inv, cfg.lambda_inv), ("suff", w_suff, cfg.lambda_suff)):
-            corrupted = {s: training_erasure(images[s], g) for s in sensors}  # one C_m draw per (sample, sensor)
-
-            def pair_loss(rows, m, name=name, corrupted=corrupted):
-                pattern = torch.nn.functional.one_hot(m, len(sensors)).bool()  # (K, M): corrupt m only
-                if name == "suff":
-                    pattern = ~pattern  # corrupt every sensor but m
-                v = corrupted_velocity(policy, batch, tokens, corrupted, pattern, rows, x_t, t, reencode_all, images)
-                metrics["corrupted_passes"] += 1
-                metrics["corrupted_rows"] += rows.numel()
-                return masked_mse(v, target[rows], amask[rows], per_sample=True)
-
-            if cfg.estimator == "is":
-                per_sample = importance_sampled(w, pair_loss, g, skip_zero)
-            else:
-                per_sample = full_sum(w, pair_loss, skip_zero)
-            term = per_sample.mean()
+        terms = {"inv": (w_inv, cfg.lambda_inv), "suff": (w_suff, cfg.lambda_suff)}
+        pairs, corrupted = {}, []
+        for name, (w, _) in terms.items():  # draws in a fixed order: inv's C_m and m*, then suff's
+            corrupted.append({s: training_erasure(images[s], g) for s in sensors})  # one draw per (sample, sensor)
+            pairs[name] = sampled_pairs(w, g, skip_zero) if cfg.estimator == "is" else all_pairs(w, skip_zero)
+        # One corrupted pass for both terms: their rows stacked, each taking its own term's corrupted images.
+        rows = torch.cat([p[0] for p in pairs.values()])
+        losses = torch.zeros(0, dtype=v_clean.dtype, device=dev)
+        if rows.numel():
+            patterns = []
+            for name, (_, m, _) in pairs.items():
+                hit = torch.nn.functional.one_hot(m, len(sensors)).bool()  # (K, M): corrupt m only (inv) ...
+                patterns.append(~hit if name == "suff" else hit)  # ... or every sensor but m (suff)
+            source = torch.cat([pairs["inv"][0], pairs["suff"][0] + b])
+            stacked = {s: torch.cat([c[s] for c in corrupted]) for s in sensors}
+            v = corrupted_velocity(policy, batch, tokens, stacked, torch.cat(patterns), rows, x_t, t, reencode_all,
+                                   images, source)
+            losses = masked_mse(v, target[rows], amask[rows], per_sample=True)
+            metrics["corrupted_passes"], metrics["corrupted_rows"] = 1, rows.numel()
+        split = losses.split([p[0].numel() for p in pairs.values()])
+        for (name, (w, lam)), (r, _, coef), part in zip(terms.items(), pairs.values(), split, strict=True):
+            term = pair_sum(b, r, coef, part).mean()
             loss = loss + lam * term
             metrics[f"L_{name}"] = term.item()
             metrics[f"{name}_active"] = (w > 0).float().mean().item()
         metrics["gate_frac"] = batch["gate"].float().mean().item()
+    if flow_samples > 1:
+        extra = extra_flow_loss(policy, prefix, actions, amask, flow_samples - 1, g)
+        l_all = (l_flow + (flow_samples - 1) * extra) / flow_samples  # every draw masks the same steps
+        loss = loss - l_flow + l_all
+        metrics["L_flow"] = l_all.item()
     metrics["loss"] = loss.item()
     return loss, metrics

@@ -145,12 +145,15 @@ def _evaluate_methods(out: Path, profile: Profile, stage: str, flags: list[str],
     (each resumes its records), then a ``done.json`` per method."""
     e = profile.evaluation
 
+    train_data = out / "demos" / "train"  # Suite 1's constant baseline (if it was deleted: mse_const is null)
+
     def command(name: str):
         if (out / stage / name / "done.json").exists():
             return None
         return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--regime", "all",
                 *flags, "--benchmark", str(out / "benchmark"), "--out", str(out / stage / name), "--no-report",
-                "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else [])]
+                "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else []),
+                *(["--train-data", str(train_data)] if train_data.is_dir() else [])]
 
     _run_methods(out, profile, stage, command)
     for name in _study_methods():

@@ -45,9 +45,12 @@ class PolicyConfig:
     image_sizes: tuple[tuple[int, int], ...] = ((64, 64), (64, 64), (64, 64), (32, 32))  # (H, W) per sensor
     patch: int = 16  # stride of the conv stem: 64x64 -> 16 tokens (pi0.5: SigLIP /14 at 224 -> 256; CPU budget)
     stem_channels: int = 32  # channels of the stem's first conv (doubled in the second)
+    # spatial-softmax keypoints (robomimic / diffusion_policy's image head at 84-96 px): K expected (x, y) feature
+    # positions of the stem's H/4 map, one extra token per sensor; 0 turns it off. Why: see ``ConvStem``
+    keypoints: int = 0  # quick profile at 2,500 steps: no better than without (results/diagnosis), so off
     vocab_size: int = 128  # >= len(WordTokenizer); words of a few task instructions (pi0.5: 257k SentencePiece)
     max_lang_len: int = 16  # language tokens per prompt (pi0.5: 200, state tokens included)
-    state_dim: int = 36  # proprio state (demos.dataset.state_vector), one projected token (pi0.5: 256-bin tokens)
+    state_dim: int = 33  # proprio state (demos.dataset.state_vector), one projected token (pi0.5: 256-bin tokens)
     # --- outputs ---
     action_dim: int = layout.ACTION_DIM  # 12, layout.ACTION_SLICES
     chunk: int = 32  # action horizon H (paper: 32, training-config table; the CPU profiles use 16)
@@ -78,6 +81,8 @@ class PolicyConfig:
             raise ValueError(f"width must be a multiple of 4 (2-D sin-cos positions), got {self.width}")
         if self.expert_width % 2:
             raise ValueError(f"expert_width must be even (sin-cos time embedding), got {self.expert_width}")
+        if self.keypoints < 0:
+            raise ValueError(f"keypoints must be >= 0, got {self.keypoints}")
         for field in ("vocab_size", "max_lang_len", "state_dim", "action_dim", "chunk", "depth", "n_heads",
                       "head_dim", "mlp_ratio", "num_steps", "stem_channels"):
             if getattr(self, field) < 1:
@@ -245,16 +250,44 @@ def time_embedding(t: torch.Tensor, dim: int, min_period: float = 4e-3, max_peri
 
 
 class ConvStem(nn.Module):
-    """The one image encoder shared by all sensors: (N, 3, H, W) -> (N, (H/p) * (W/p), width)."""
+    """The one image encoder shared by all sensors: (N, 3, H, W) -> (N, (H/p) * (W/p) [+ 1], width).
+
+    Patch tokens, plus (``cfg.keypoints`` > 0) one keypoint token: a spatial softmax over K feature maps of the H/4
+    grid gives each map's expected (x, y), projected to a token. Why: a NAV policy must turn toward where the work
+    place is in the head view, and a reach must move toward where the object is in the wrist view; patch tokens
+    carry position only through the positions added to them, while keypoints are image coordinates themselves.
+    """
 
     def __init__(self, cfg: PolicyConfig):
         super().__init__()
         c, k = cfg.stem_channels, cfg.patch // 4
-        self.net = nn.Sequential(nn.Conv2d(3, c, 3, 2, 1), nn.GELU(), nn.Conv2d(c, 2 * c, 3, 2, 1), nn.GELU(),
-                                 nn.Conv2d(2 * c, cfg.width, k, k))
+        self.features = nn.Sequential(nn.Conv2d(3, c, 3, 2, 1), nn.GELU(), nn.Conv2d(c, 2 * c, 3, 2, 1), nn.GELU())
+        self.to_patches = nn.Conv2d(2 * c, cfg.width, k, k)
+        self.keypoints = cfg.keypoints
+        if cfg.keypoints:
+            self.to_maps = nn.Conv2d(2 * c, cfg.keypoints, 1)
+            self.to_token = nn.Linear(2 * cfg.keypoints, cfg.width)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
-        return self.net(x).flatten(2).transpose(1, 2)  # (N, width, gh, gw) -> (N, gh*gw, width)
+        f = self.features(x)  # (N, 2c, H/4, W/4)
+        tokens = self.to_patches(f).flatten(2).transpose(1, 2)  # (N, gh*gw, width)
+        if not self.keypoints:
+            return tokens
+        return torch.cat([tokens, self.to_token(spatial_softmax(self.to_maps(f)))[:, None]], 1)
+
+
+def spatial_softmax(maps: torch.Tensor) -> torch.Tensor:
+    """(N, K, h, w) -> (N, 2K): each map's softmax-weighted mean (x, y) in [-1, 1] (Levine et al. 2016).
+
+    >>> m = torch.full((1, 1, 3, 3), -1e4); m[0, 0, 0, 2] = 0.0  # all the mass in the top-right cell
+    >>> spatial_softmax(m).tolist()
+    [[1.0, -1.0]]
+    """
+    n, k, h, w = maps.shape
+    p = maps.flatten(2).softmax(-1).view(n, k, h, w)
+    xs = torch.linspace(-1.0, 1.0, w, device=maps.device, dtype=maps.dtype)
+    ys = torch.linspace(-1.0, 1.0, h, device=maps.device, dtype=maps.dtype)
+    return torch.stack([(p.sum(2) * xs).sum(-1), (p.sum(3) * ys).sum(-1)], -1).flatten(1)
 
 
 class RMSNorm(nn.Module):
@@ -349,7 +382,9 @@ class FlowPolicy(nn.Module):
         self.sensor_embed = nn.Parameter(0.02 * torch.randn(m, d))  # which sensor a token comes from
         self.mask_token = nn.Parameter(0.02 * torch.randn(m, d))  # ModDrop's replacement, one per sensor
         for i, (h, w) in enumerate(cfg.image_sizes):
-            self.register_buffer(f"pos_{i}", sincos_2d(h // cfg.patch, w // cfg.patch, d), persistent=False)
+            pos = sincos_2d(h // cfg.patch, w // cfg.patch, d)  # the keypoint token has no grid position
+            pos = torch.cat([pos, torch.zeros(1, d)]) if cfg.keypoints else pos
+            self.register_buffer(f"pos_{i}", pos, persistent=False)
         self.lang_embed = nn.Embedding(cfg.vocab_size, d)
         self.lang_pos = nn.Parameter(0.02 * torch.randn(cfg.max_lang_len, d))
         self.state_proj = nn.Linear(cfg.state_dim, d)

@@ -74,6 +74,26 @@ def test_dataset_yields_observation_chunk_mask_evidence_and_skill(demos):
         DemoDataset(out, sensors=("head", "wrist"))
 
 
+def test_cached_frames_are_the_same_bytes_as_frames_read_per_sample(demos):
+    out, _ = demos
+    plain, cached = DemoDataset(out, horizon=16), DemoDataset(out, horizon=16, cache_images=True)
+    frames = sum(ep.steps for ep in cached.episodes)
+    assert plain.cache_bytes == 0 and cached.cache_bytes == frames * 3 * (3 * 64 * 64 + 32 * 32)
+    for k in range(len(plain)):  # every sample, every field
+        a, b = plain[k], cached[k]
+        assert a.keys() == b.keys()
+        for s in layout.SENSORS:
+            assert b["images"][s].dtype == torch.uint8 and torch.equal(a["images"][s], b["images"][s])
+        for key in a.keys() - {"images"}:
+            assert torch.equal(a[key], b[key]) if torch.is_tensor(a[key]) else a[key] == b[key], key
+    cached[0]["images"]["head"].fill_(0)  # a caller writing into its sample ...
+    assert torch.equal(cached[0]["images"]["head"], plain[0]["images"]["head"])  # ... leaves the cache alone
+    picks = list(range(0, len(plain), 7))
+    loaded = [next(iter(torch.utils.data.DataLoader(ds, batch_size=len(picks), sampler=picks, num_workers=1)))
+              for ds in (plain, cached)]  # forked workers serve the (shared) cache
+    assert all(torch.equal(loaded[0]["images"][s], loaded[1]["images"][s]) for s in layout.SENSORS)
+
+
 def test_resume_after_a_crash_redoes_only_the_unfinished_episode(demos, tmp_path, monkeypatch):
     src, _ = demos
     out = tmp_path / "demos"
@@ -124,14 +144,14 @@ def test_an_episode_does_not_depend_on_what_its_process_ran_before(demos, tmp_pa
 def test_failed_episodes_are_counted_not_kept_and_not_retried(demos, tmp_path, monkeypatch):
     calls = []
 
-    def fake_record(env, task_id, seed, task_dir):
+    def fake_record(env, task_id, seed, task_dir, noise=None):
         calls.append(seed)
         return dict(success=seed % 2 == 0, frames=10 if seed % 2 == 0 else 0, seconds=0.1)
 
     monkeypatch.setattr(col, "record_episode", fake_record)
     monkeypatch.setattr(col, "_episode_frames", lambda task_dir, seed: 10)
     monkeypatch.setattr(tj, "list_episodes", lambda d: [s for s in calls if s % 2 == 0])
-    monkeypatch.setattr(tj, "read_meta", lambda p: {"env_info": {"env_id": TASK}})
+    monkeypatch.setattr(tj, "read_meta", lambda p: {"env_info": {"env_id": TASK}, "episodes": [{}]})
     summary = col.collect([TASK], episodes=3, seed=0, out=tmp_path, progress=False)
     assert summary[TASK]["kept"] == 3 and summary[TASK]["failed"] == 2 and calls == [0, 1, 2, 3, 4]
     assert json.loads((tmp_path / TASK / "failed.json").read_text()) == {"seeds": [1, 3]}
@@ -289,3 +309,42 @@ def test_the_plain_tables_control_drops_only_the_pattern(monkeypatch):
     patterned = table_shapes()
     monkeypatch.setenv(room.PLAIN_TABLES_ENV, "1")
     assert table_shapes() == patterned - 1  # the top, legs and collision shapes stay
+
+
+def test_dart_noise_perturbs_the_executed_actions_and_keeps_the_experts_labels(demos, tmp_path):
+    """With action noise, ``actions`` (executed) differ from ``expert_actions`` (labels) on the base during NAV and
+    on the active arm during MAN only; the loader trains on the labels; replaying ``actions`` from the first
+    snapshot reproduces the recorded states; a folder of plain demos refuses a noisy run."""
+    import gymnasium as gym
+
+    from egr_ms.demos.dataset import load_episode
+
+    noise = col.ActionNoise(base=0.3, arm=0.3, hold=4)
+    summary = col.collect([TASK], episodes=1, seed=100, out=tmp_path, progress=False, noise=noise)
+    assert summary[TASK]["kept"] == 1
+    meta = tj.read_meta(tmp_path / TASK / "traj_100.json")["episodes"][0]
+    assert meta["action_noise"] == dict(base=0.3, arm=0.3, hold=4)
+    with h5py.File(tmp_path / TASK / "traj_100.h5") as f:
+        g = f["traj_100"]
+        executed, labels, seg = g["actions"][:], g["expert_actions"][:], g["segment"][:-1]
+        qpos = g["obs/agent/qpos"][:]
+        first_state = tj.read_tree(g["env_states"], 0)
+    diff = np.abs(executed - labels) > 1e-6
+    nav = seg == 0  # PushBlock: 0 drive_to_table (NAV), 1 push (MAN)
+    assert diff[nav][:, layout.BASE].mean() > 0.5 and not diff[nav][:, 3:].any()
+    assert not diff[~nav][:, layout.BASE].any() and diff[~nav].any()
+    assert np.array_equal(load_episode(TASK, 100, tmp_path / TASK / "traj_100.json").actions, labels)
+    env = gym.make(TASK, obs_mode="state_dict", control_mode=col.CONTROL_MODE)
+    try:
+        u = env.unwrapped
+        from egr_ms.envs import fresh_reset
+
+        fresh_reset(u, 100)
+        u.set_state_dict(benchmark.state_tensors(first_state))
+        for a in executed[:40]:
+            u.step(torch.as_tensor(a)[None])
+        assert np.allclose(u.agent.robot.get_qpos()[0].numpy(), qpos[40], atol=1e-3)
+    finally:
+        env.close()
+    with pytest.raises(tj.TrajectoryError, match="action noise"):
+        col.collect([TASK], episodes=2, seed=100, out=demos[0], progress=False, noise=noise)

@@ -12,6 +12,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.demos.benchmark import load_benchmark
+from egr_ms.demos.dataset import STATE_DIM
 from egr_ms.eval import cli, regimes, report, stats, tables
 from egr_ms.eval.policies import predict_rows, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
@@ -105,7 +106,7 @@ def test_padded_prediction_is_batch_invariant(ckpt):
     runner = PolicyRunner.load(ckpt)
     g = torch.Generator().manual_seed(0)
     imgs = {s: torch.rand(6, 3, *hw, generator=g) * 2 - 1 for s, hw in zip(TINY.sensors, TINY.image_sizes, strict=True)}
-    state, noise = torch.randn(6, 36, generator=g), torch.randn(6, TINY.chunk, 12, generator=g)
+    state, noise = torch.randn(6, STATE_DIM, generator=g), torch.randn(6, TINY.chunk, 12, generator=g)
     together = predict_rows(runner, imgs, state, ["press the button"] * 6, noise)
     alone = torch.cat([predict_rows(runner, {s: v[i: i + 1] for s, v in imgs.items()}, state[i: i + 1],
                                     ["press the button"], noise[i: i + 1]) for i in range(6)])
@@ -133,7 +134,7 @@ def test_a_trial_with_the_demo_actions_succeeds_and_idle_actions_do_not():
             seg = segs[sid]
             for demo in (True, False):
                 obs, info = env.reset(options={"trials": [TrialSpec(seg, "Clean", 0)]})
-                assert obs["head"].shape == (64, 64, 3) and obs["state"].shape == (36,) and info["instruction"]
+                assert obs["head"].shape == (64, 64, 3) and obs["state"].shape == (STATE_DIM,) and info["instruction"]
                 acts = np.zeros((seg.budget + 8, 12), np.float32)
                 if demo:
                     acts[: seg.length] = seg.actions[: seg.length]

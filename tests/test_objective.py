@@ -5,6 +5,7 @@ import math
 import pytest
 import torch
 
+from egr_ms.corruption import training_erasure
 from egr_ms.objective import (
     METHODS,
     EGRConfig,
@@ -18,7 +19,17 @@ from egr_ms.objective import (
     sample_sensor_subset,
     training_loss,
 )
-from egr_ms.policy import FlowPolicy, PolicyConfig, RMSNorm, images_to_float
+from egr_ms.policy import (
+    FlowPolicy,
+    PolicyConfig,
+    RMSNorm,
+    flow_target,
+    images_to_float,
+    interpolate,
+    masked_mse,
+    randn,
+    sample_time,
+)
 
 CFG = PolicyConfig(sensors=("head", "left_wrist", "tactile"), image_sizes=((16, 16), (16, 16), (8, 8)), patch=8,
                    stem_channels=8, vocab_size=8, max_lang_len=3, state_dim=3, action_dim=2, chunk=4, width=32,
@@ -185,7 +196,7 @@ def test_skipping_zero_weight_rows_and_reencoding_change_nothing(estimator):
     for skip, reencode_all in ((True, False), (False, False), (True, True)):
         loss, metrics = training_loss(pol, batch, "egr", cfg, torch.Generator().manual_seed(7), skip_zero=skip,
                                       reencode_all=reencode_all)
-        grads = torch.autograd.grad(loss, [pol.encoder.net[0].weight, pol.expert[0].kv.weight])
+        grads = torch.autograd.grad(loss, [pol.encoder.features[0].weight, pol.expert[0].kv.weight])
         runs[skip, reencode_all] = (loss, metrics, grads)
     (l1, m1, g1), (l2, m2, g2), (l3, _, g3) = runs.values()
     assert m1["L_inv"] > 0 and m1["L_suff"] > 0
@@ -207,7 +218,7 @@ def test_training_loss_metrics_and_methods():
             assert metrics["corrupted_passes"] == 0 and metrics["L_inv"] == metrics["L_suff"] == 0.0
     loss, m = training_loss(pol, batch, "egr", EGRConfig(), torch.Generator().manual_seed(0))
     E, G = batch["evidence"], batch["gate"]
-    assert m["corrupted_passes"] == 2
+    assert m["corrupted_passes"] == 1  # both terms' rows in one pass
     assert m["inv_active"] == pytest.approx(((E < 0.2) & G[:, None]).float().mean().item())
     assert m["suff_active"] == pytest.approx(((E > 0.5) & G[:, None]).float().mean().item())
     assert m["loss"] == pytest.approx(m["L_flow"] + 0.2 * m["L_inv"] + 0.1 * m["L_suff"], rel=1e-5)
@@ -248,3 +259,78 @@ def test_moddrop_and_augment_change_the_clean_pass():
         cfg = EGRConfig(augment_p=0.9, moddrop=ModDropConfig(p=0.9))
         other = training_loss(pol, batch, method, cfg, torch.Generator().manual_seed(0))[1]["L_flow"]
         assert not math.isclose(base, other, rel_tol=1e-4), method
+
+
+def one_pass_per_term(pol: FlowPolicy, batch: dict, cfg: EGRConfig, g: torch.Generator) -> tuple[torch.Tensor, dict]:
+    """EGR's loss as it was before the terms were stacked: one corrupted pass for L_inv, another for L_suff (the
+    same random draws in the same order)."""
+    sensors, actions, amask = CFG.sensors, batch["actions"], batch["action_mask"]
+    noise = randn(actions.shape, g)
+    t = sample_time(actions.shape[0], g)
+    x_t = interpolate(actions, noise, t)
+    images = images_to_float(batch["images"])
+    tokens = pol.embed_sensors(images)
+    v_clean = pol.velocity(pol.embed_prefix(tokens, None, batch["lang_tokens"], batch["lang_mask"], batch["state"]),
+                           x_t, t)
+    loss = masked_mse(v_clean, flow_target(actions, noise), amask)
+    out = {}
+    for name, w, lam in zip(("inv", "suff"), regulariser_weights(batch["evidence"], batch["gate"], cfg),
+                            (cfg.lambda_inv, cfg.lambda_suff), strict=True):
+        corrupted = {s: training_erasure(images[s], g) for s in sensors}
+
+        def pair_loss(rows, m, name=name, corrupted=corrupted):
+            pattern = torch.nn.functional.one_hot(m, len(sensors)).bool()
+            pattern = ~pattern if name == "suff" else pattern
+            v = corrupted_velocity(pol, batch, tokens, corrupted, pattern, rows, x_t, t)
+            return masked_mse(v, v_clean.detach()[rows], amask[rows], per_sample=True)
+
+        per = importance_sampled(w, pair_loss, g) if cfg.estimator == "is" else full_sum(w, pair_loss)
+        out[name] = per.mean()
+        loss = loss + lam * out[name]
+    return loss, out
+
+
+@pytest.mark.parametrize("estimator", ["is", "full"])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_one_stacked_corrupted_pass_equals_a_pass_per_term(estimator, seed, monkeypatch):
+    cfg = EGRConfig(estimator=estimator)
+    pol = policy()
+    batch = egr_batch(seed)
+    params = [pol.encoder.features[0].weight, pol.expert[0].kv.weight, pol.backbone[0].q.weight]
+    ref, terms = one_pass_per_term(pol, batch, cfg, torch.Generator().manual_seed(9))
+    ref_grads = torch.autograd.grad(ref, params)
+    calls = []
+    velocity = pol.velocity
+    monkeypatch.setattr(pol, "velocity", lambda prefix, x, t: calls.append(len(x)) or velocity(prefix, x, t))
+    loss, m = training_loss(pol, batch, "egr", cfg, torch.Generator().manual_seed(9))
+    assert terms["inv"] > 0 and terms["suff"] > 0  # both terms have rows ...
+    assert len(calls) == 2 and calls[1] == m["corrupted_rows"]  # ... and run in one pass after the clean one
+    assert torch.allclose(loss, ref, rtol=1e-6, atol=1e-7)
+    assert m["L_inv"] == pytest.approx(terms["inv"].item(), rel=1e-6, abs=1e-8)
+    assert m["L_suff"] == pytest.approx(terms["suff"].item(), rel=1e-6, abs=1e-8)
+    for a, b in zip(torch.autograd.grad(loss, params), ref_grads, strict=True):
+        assert torch.allclose(a, b, rtol=1e-5, atol=1e-7)
+
+
+def test_more_flow_samples_estimate_the_same_loss_with_less_variance():
+    """K (noise, time) draws per sample against one prefix: K = 1 is the plain loss, draw for draw; K = 4 has the
+    same expectation (means over 200 seeds agree within their standard errors) and about a quarter the variance."""
+    torch.manual_seed(0)
+    pol = FlowPolicy(CFG)
+    batch = egr_batch()
+    with torch.no_grad():
+        one = [training_loss(pol, batch, "vanilla", generator=torch.Generator().manual_seed(s))[1]["L_flow"]
+               for s in range(200)]
+        same = [training_loss(pol, batch, "vanilla", generator=torch.Generator().manual_seed(s),
+                              flow_samples=1)[1]["L_flow"] for s in range(5)]
+        four = [training_loss(pol, batch, "vanilla", generator=torch.Generator().manual_seed(s),
+                              flow_samples=4)[1]["L_flow"] for s in range(200)]
+    assert same == one[:5]
+    one, four = torch.tensor(one), torch.tensor(four)
+    se = (one.var() / 200 + four.var() / 200).sqrt()
+    assert abs(one.mean() - four.mean()) < 3 * se
+    assert 0.15 < four.var() / one.var() < 0.45
+    with pytest.raises(ValueError, match="flow_samples"):
+        from egr_ms.train.trainer import TrainConfig
+
+        TrainConfig(flow_samples=0)

@@ -258,3 +258,24 @@ def test_tiny_task_trains_and_sampling_recovers_actions(one_thread):
     after = (pol.predict_action_chunk(test, torch.Generator().manual_seed(2)) - test["actions"]).square().mean()
     var = test["actions"].var()
     assert before > var and after < 0.1 * var, (before.item(), after.item(), var.item())
+
+
+def test_keypoint_token_follows_where_a_feature_is():
+    """With keypoints, each sensor gets one more token; it is the spatial softmax's expected (x, y), so moving a
+    bright square across the image changes that token and ModDrop's mask covers it too."""
+    from dataclasses import replace
+
+    torch.manual_seed(0)
+    cfg = replace(TINY, keypoints=4)
+    pol = FlowPolicy(cfg)
+    img = torch.full((2, 16, 16, 3), 0, dtype=torch.uint8)
+    img[0, 2:6, 2:6] = 255  # top left
+    img[1, 10:14, 10:14] = 255  # bottom right
+    tac = torch.zeros(2, 8, 8, 3, dtype=torch.uint8)
+    tok = pol.embed_sensors(images_to_float({"head": img, "tactile": tac}))
+    assert tok["head"].shape == (2, 4 + 1, cfg.width) and tok["tactile"].shape == (2, 1 + 1, cfg.width)
+    assert not torch.allclose(tok["head"][0, -1], tok["head"][1, -1])
+    out = pol.drop_sensor_tokens(tok, torch.tensor([[True, False], [False, False]]))
+    assert torch.equal(out["head"][0], (pol.mask_token[0] + pol.pos_0).expand(5, -1))
+    with pytest.raises(ValueError, match="keypoints"):
+        replace(TINY, keypoints=-1)

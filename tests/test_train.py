@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from egr_ms.demos.collect import collect
+from egr_ms.demos.dataset import STATE_DIM
 from egr_ms.policy import PolicyConfig
 from egr_ms.train import trainer
 from egr_ms.train.checkpoint import CheckpointError, PolicyRunner, load_checkpoint
@@ -32,19 +33,32 @@ def demos(tmp_path_factory):
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
 
 
+@pytest.fixture(autouse=True)
+def _one_thread_runs(monkeypatch, tmp_path):
+    """Each training run's default thread count is 1 (OMP_NUM_THREADS caps it), claimed in a private registry."""
+    from egr_ms.train import threads
+
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    monkeypatch.setattr(threads, "REGISTRY", tmp_path / "thread_registry")
+
+
 @pytest.mark.parametrize("method", ["vanilla", "moddrop", "egr", "augment"])
-def test_each_method_trains_and_writes_a_runnable_policy(demos, tmp_path, method):
-    summary = trainer.train(tiny(method), demos, tmp_path, progress=False)
+def test_each_method_trains_and_writes_a_runnable_policy(demos, tmp_path, method, capsys):
+    summary = trainer.train(tiny(method), demos, tmp_path / "run", progress=False)
+    start = capsys.readouterr().out
+    assert f"train {method}:" in start and "1 torch thread per rank (default: " in start
+    assert "GiB of frames in memory" in start
     assert summary["steps"] == 6 and summary["L_flow"] > 0
     if method == "egr":
         assert summary["corrupted_passes"] >= 1  # the pushes carry evidence: some rows are regularised
-    rows = (tmp_path / "metrics.csv").read_text().splitlines()
+    rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
     assert rows[0].startswith("step,loss,L_flow,L_inv") and len(rows) == 1 + 6
-    runner = PolicyRunner.load(tmp_path / "policy.pt")
+    runner = PolicyRunner.load(tmp_path / "run" / "policy.pt")
     assert runner.method == method
     imgs = {s: torch.zeros(2, *hw, 3, dtype=torch.uint8) for s, hw in zip(TINY.sensors, TINY.image_sizes,
                                                                           strict=True)}
-    acts = runner.predict(imgs, torch.zeros(2, 36), ["push the block"] * 2, generator=torch.Generator().manual_seed(0))
+    acts = runner.predict(imgs, torch.zeros(2, STATE_DIM), ["push the block"] * 2,
+                          generator=torch.Generator().manual_seed(0))
     assert acts.shape == (2, 8, 12) and torch.isfinite(acts).all()
     with pytest.raises(CheckpointError, match="lack \\['tactile'\\]"):
         runner.check_sensors(["head", "left_wrist", "right_wrist"])
@@ -67,7 +81,8 @@ def test_resume_gives_the_same_result_as_an_uninterrupted_run(demos, tmp_path, m
     assert load_checkpoint(tmp_path / "resumed" / "checkpoint.pt")["step"] == 3
     with pytest.raises(CheckpointError, match="--resume"):
         trainer.train(cfg, demos, tmp_path / "resumed", progress=False)
-    trainer.train(cfg, demos, tmp_path / "resumed", resume=True, progress=False)
+    # resumed reading frames per sample (the first part decoded them into memory): the same bytes, the same run
+    trainer.train(replace(cfg, cache_images=False), demos, tmp_path / "resumed", resume=True, progress=False)
     a = load_checkpoint(tmp_path / "straight" / "policy.pt")["model"]
     b = load_checkpoint(tmp_path / "resumed" / "policy.pt")["model"]
     assert all(torch.equal(a[k], b[k]) for k in a)
@@ -106,5 +121,6 @@ def test_ddp_with_two_cpu_processes(demos, tmp_path):
            "--data", str(demos), "--out", str(tmp_path / "ddp")]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
+    assert "1 torch thread per rank (default: " in res.stdout and "2 ranks" in res.stdout  # rank 0's start line
     ckpt = load_checkpoint(tmp_path / "ddp" / "policy.pt")
     assert ckpt["step"] == 2 and ckpt["train_config"]["batch_size"] == 4

@@ -9,6 +9,13 @@ episode is not kept, but its seed is remembered in ``failed.json`` so a re-run n
 Re-running continues where the last run stopped (finished episodes are skipped; a killed run leaves only
 temporaries, which are removed). ``--num-workers`` runs episodes in parallel CPU processes (one scene each).
 The file format is ``egr_ms.demos.trajectory``'s.
+
+Recovery data (DART, Laskey et al. 2017): with ``--noise-base`` / ``--noise-arm`` the executed action is the
+expert's plus Gaussian noise, held for ``--noise-hold`` steps (a chunked policy's errors are correlated over the
+steps it executes open-loop), on the base during NAV segments and on the active arm during MAN segments. The
+file's ``actions`` are what was executed (so ManiSkill's replay reproduces the episode) and ``expert_actions``
+the expert's clean command at every visited state, the label the loader trains on: the demonstrations then show
+how to come back from the drift a learned policy makes. The expert is closed-loop, so it corrects the drift itself.
 """
 
 from __future__ import annotations
@@ -17,7 +24,7 @@ import json
 import multiprocessing as mp
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
@@ -28,6 +35,55 @@ from egr_ms.fileio import remove_stale_temporaries, write_json
 
 OBS_MODE = "rgb+segmentation"
 CONTROL_MODE = "pd_ee_delta_pos"
+
+
+@dataclass(frozen=True)
+class ActionNoise:
+    """DART noise on the executed action (module docstring); all zero: plain demonstrations."""
+
+    base: float = 0.0  # std of the base command's noise (normalised units, NAV segments)
+    arm: float = 0.0  # std of the active arm's EE-delta noise (normalised units, MAN segments)
+    hold: int = 8  # control steps each draw is held (the quick policy executes 8 actions per plan)
+
+    def __post_init__(self):
+        if self.base < 0 or self.arm < 0 or self.hold < 1:
+            raise ValueError(f"noise stds must be >= 0 and hold >= 1, got {self}")
+
+    @property
+    def active(self) -> bool:
+        return self.base > 0 or self.arm > 0
+
+
+class NoiseInjector:
+    """Per-episode DART perturbation, deterministic given the episode seed."""
+
+    def __init__(self, noise: ActionNoise, env, seed: int):
+        self.noise, self.env = noise, env
+        self.gen = torch.Generator().manual_seed(seed * 7919 + 17)
+        self.draw = torch.zeros(6)  # the held draw: base (3), arm (3)
+        self.t = 0
+
+    def __call__(self, action: torch.Tensor) -> torch.Tensor:
+        from egr_ms import layout
+        from egr_ms.envs.task_base import ARMS
+
+        n, env = self.noise, self.env
+        if self.t % n.hold == 0:
+            self.draw = torch.randn(6, generator=self.gen)
+        self.t += 1
+        k = int(env.segment[0])
+        if k >= len(env.SEGMENTS):
+            return action
+        out = action.clone()
+        if env.SEGMENTS[k].skill == "NAV":
+            out[0, layout.BASE] += n.base * self.draw[:3]
+        else:
+            arm = int(env.segment_arm(k)[0])
+            if arm >= 0:
+                out[0, layout.ARM_SLICES[ARMS[arm]]] += n.arm * self.draw[3:]
+        return out.clamp(-1.0, 1.0)
+
+
 FRAME_INFO = ("evidence", "gate", "focal_area", "inter_area", "segment")  # per-frame info keys kept (+ contact)
 
 
@@ -55,8 +111,10 @@ class EpisodeRecorder:
         self.info.append({k: info[k][0].cpu().numpy() for k in FRAME_INFO} | {"contact": info["tactile_contact"][0]
                                                                               .cpu().numpy()})
 
-    def step(self, action: torch.Tensor, reward, terminated, truncated, info: dict) -> None:
-        self.steps.append(dict(actions=action[0].cpu().numpy().astype(np.float32),
+    def step(self, action: torch.Tensor, reward, terminated, truncated, info: dict,
+             label: torch.Tensor | None = None) -> None:
+        extra = {} if label is None else dict(expert_actions=label[0].cpu().numpy().astype(np.float32))
+        self.steps.append(dict(actions=action[0].cpu().numpy().astype(np.float32), **extra,
                                rewards=np.float32(reward[0]), success=info["success"][0].cpu().numpy(),
                                terminated=terminated[0].cpu().numpy(), truncated=truncated[0].cpu().numpy()))
 
@@ -89,8 +147,9 @@ def env_info(task_id: str) -> dict:
                 env_kwargs=dict(obs_mode=OBS_MODE, control_mode=CONTROL_MODE, sim_backend="physx_cpu"))
 
 
-def record_episode(env, task_id: str, seed: int, task_dir: Path) -> dict:
+def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNoise = ActionNoise()) -> dict:
     """Run the task's expert for one seed with every sensor rendered; write the episode if it succeeded.
+    With an active ``noise`` the executed actions are perturbed and the expert's are kept as labels (DART).
 
     Returns ``success``, ``frames`` (observations written, 0 on failure) and ``seconds``.
     """
@@ -104,16 +163,20 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path) -> dict:
     obs, info = fresh_reset(u, seed)  # the episode must not depend on what this worker ran before
     expert.reset()
     rec.frame(obs, info)
+    perturb = NoiseInjector(noise, u, seed) if noise.active else None
     horizon = env_info(task_id)["max_episode_steps"]
     while len(rec.steps) < horizon and not bool(info["success"][0]):
-        action = expert.act()
+        label = expert.act()
+        action = perturb(label) if perturb else label
         obs, reward, terminated, truncated, info = u.step(action)
-        rec.step(action, reward, terminated, truncated, info)
+        rec.step(action, reward, terminated, truncated, info, label=label if perturb else None)
         rec.frame(obs, info)
     success = bool(info["success"][0])
     if success:
         meta = dict(control_mode=CONTROL_MODE, elapsed_steps=len(rec.steps), success=True,
                     instruction=u.instructions[0], segments=rec.segments())
+        if perturb:
+            meta["action_noise"] = asdict(noise)
         tj.write_episode(task_dir, seed, rec.arrays(), meta, env_info(task_id))
     return dict(success=success, frames=len(rec.obs) if success else 0, seconds=time.perf_counter() - t0)
 
@@ -131,13 +194,13 @@ def _worker_init() -> None:
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
 
 
-def _run_job(job: tuple[str, int, str]) -> tuple[str, int, dict]:
+def _run_job(job: tuple[str, int, str, ActionNoise]) -> tuple[str, int, dict]:
     import gymnasium as gym
 
-    task_id, seed, out = job
+    task_id, seed, out, noise = job
     if task_id not in _ENVS:
         _ENVS[task_id] = gym.make(task_id, obs_mode=OBS_MODE, control_mode=CONTROL_MODE)
-    return task_id, seed, record_episode(_ENVS[task_id], task_id, seed, Path(out) / task_id)
+    return task_id, seed, record_episode(_ENVS[task_id], task_id, seed, Path(out) / task_id, noise)
 
 
 # ---------------------------------------------------------------------------------------------------- driver
@@ -151,7 +214,7 @@ class TaskProgress:
     failed: list[int]
 
     @classmethod
-    def scan(cls, out: Path, task_id: str) -> TaskProgress:
+    def scan(cls, out: Path, task_id: str, noise: ActionNoise = ActionNoise()) -> TaskProgress:
         task_dir = out / task_id
         task_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(task_dir)
@@ -161,6 +224,10 @@ class TaskProgress:
             if meta["env_info"]["env_id"] != task_id:
                 raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json is an episode of "
                                          f"{meta['env_info']['env_id']}, not {task_id}")
+            had = meta["episodes"][0].get("action_noise")
+            if had != (asdict(noise) if noise.active else None):
+                raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json was collected with action noise {had}, this "
+                                         f"run asks for {asdict(noise) if noise.active else None}: use another --out")
         failed_path = task_dir / "failed.json"
         failed = json.loads(failed_path.read_text())["seeds"] if failed_path.exists() else []
         return cls(task_id, task_dir, kept, sorted(set(failed) - set(kept)))
@@ -185,7 +252,7 @@ class TaskProgress:
 
 
 def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, num_workers: int = 1,
-            progress: bool = True) -> dict[str, dict]:
+            progress: bool = True, noise: ActionNoise = ActionNoise()) -> dict[str, dict]:
     """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``.
 
     Resumes what is on disk. Returns per task: ``kept`` (episodes on disk in the seed range), ``failed``,
@@ -196,7 +263,7 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
 
     out = Path(out)
     max_attempts = 2 * episodes + 10  # a broken expert must not loop forever over seeds
-    progress_by_task = {t: TaskProgress.scan(out, t) for t in tasks}
+    progress_by_task = {t: TaskProgress.scan(out, t, noise) for t in tasks}
     stats = {t: dict(new_frames=0, seconds=0.0) for t in tasks}
     pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init) if num_workers > 1 else None
     if pool is None:
@@ -206,7 +273,7 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
         total = sum(max(0, episodes - sum(1 for s in p.kept if s >= seed)) for p in progress_by_task.values())
         bar = tqdm(total=total, desc="collect", unit="ep", disable=not progress)
         while True:
-            jobs = [(t, s, str(out)) for t, p in progress_by_task.items()
+            jobs = [(t, s, str(out), noise) for t, p in progress_by_task.items()
                     for s in p.next_seeds(seed, episodes, max_attempts)]
             if not jobs:
                 break
@@ -272,6 +339,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--seed", type=int, default=0, help="first seed (training demos 0.., evaluation 100000..)")
     parser.add_argument("--out", default="demos/train")
     parser.add_argument("--num-workers", type=int, default=1, help="parallel CPU processes")
+    parser.add_argument("--noise-base", type=float, default=0.0, help="DART: std of the base command's noise (NAV)")
+    parser.add_argument("--noise-arm", type=float, default=0.0, help="DART: std of the active arm's noise (MAN)")
+    parser.add_argument("--noise-hold", type=int, default=ActionNoise.hold, help="DART: steps a noise draw is held")
     args = parser.parse_args(argv)
     try:
         tasks = list(egr_ms.envs.TASK_IDS) if args.task == "all" else [egr_ms.envs.check_task_id(args.task)]
@@ -280,7 +350,11 @@ def main(argv: list[str] | None = None) -> dict:
     if args.episodes < 1 or args.num_workers < 1:
         parser.error("--episodes and --num-workers must be at least 1")
     try:
-        summary = collect(tasks, args.episodes, args.seed, args.out, args.num_workers)
+        noise = ActionNoise(args.noise_base, args.noise_arm, args.noise_hold)
+    except ValueError as e:
+        parser.error(str(e))
+    try:
+        summary = collect(tasks, args.episodes, args.seed, args.out, args.num_workers, noise=noise)
     except tj.TrajectoryError as e:
         parser.exit(2, f"error: {e}\n")
     print_summary(summary)

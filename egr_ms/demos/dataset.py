@@ -9,9 +9,12 @@ A sample at frame t of an episode (LeRobot's conventions for chunks):
 - ``evidence`` (M,) and ``gate`` (): E_t and G_t of the frame; ``skill``: 0 NAV, 1 MAN (``SKILL_INDEX``);
 - ``segment`` (index in the task), ``instruction``, ``task``, ``seed``, ``frame``.
 
-The small per-frame arrays (actions, proprio, evidence, segment index) are read once when the dataset is built;
-images are read per sample from their per-frame HDF5 chunks, so a dataset never holds the pictures in memory.
-HDF5 files are opened lazily in each process (DataLoader workers each get their own handles).
+The small per-frame arrays (actions, proprio, evidence, segment index) are read once when the dataset is built.
+Images are read per sample from their per-frame (gzip'd) HDF5 chunks, so the dataset holds no pictures in memory;
+with ``cache_images`` every episode's frames are instead decoded once, when the dataset is built, into uint8
+arrays served from memory (the same bytes: training decodes each frame once, not once per draw; forked DataLoader
+workers share the arrays copy-on-write). HDF5 files are opened lazily in each process (DataLoader workers each get
+their own handles).
 """
 
 from __future__ import annotations
@@ -27,23 +30,24 @@ from egr_ms import layout
 from egr_ms.demos import trajectory as tj
 
 SKILL_INDEX = {"NAV": 0, "MAN": 1}
-STATE_DIM = 36
+STATE_DIM = 33
 
 
 def state_vector(agent: dict) -> torch.Tensor:
-    """(..., 36) proprio state from ``obs["agent"]`` (numpy or torch, batched or not).
+    """(..., 33) proprio state from ``obs["agent"]`` (numpy or torch, batched or not).
 
-    Joint positions without the base's virtual x / y / yaw joints (17), gripper widths (2), both tool-centre
-    poses in the base frame (14) and the base velocity in the base frame (3). The base's world pose is left out on
-    purpose: it is odometry a real robot does not have, and it would let a policy find work places without looking.
+    Joint positions without the base's virtual x / y / yaw joints (17), gripper widths (2) and both tool-centre
+    poses in the base frame (14). The base's world pose is left out on purpose: it is odometry a real robot does
+    not have, and it would let a policy find work places without looking. The base velocity is left out too: under
+    velocity control it is the previous base command, and a policy given it copies it (the copycat shortcut of
+    behaviour cloning, Wen et al. 2020). Measured on the quick vanilla policy that had it: swapping the velocity
+    between NAV frames made the predicted base command follow the swapped-in velocity (MSE 0.011 to it, 0.269 to
+    the label); on a segment's first frame, where the velocity is 0, the policy was worse than a constant, and in
+    closed loop it drove straight on at its first command, past every work place (0/28 NAV trials).
     """
     g = {k: torch.as_tensor(np.asarray(v) if not torch.is_tensor(v) else v, dtype=torch.float32)
          for k, v in agent.items() if not isinstance(v, dict)}
-    yaw = g["base_pose"][..., 2]
-    c, s = torch.cos(yaw), torch.sin(yaw)
-    vx, vy, w = g["qvel"][..., 0], g["qvel"][..., 1], g["qvel"][..., 2]
-    v_base = torch.stack([c * vx + s * vy, -s * vx + c * vy, w], -1)
-    out = torch.cat([g["qpos"][..., 3:], g["gripper_width"], g["left_tcp_pose"], g["right_tcp_pose"], v_base], -1)
+    out = torch.cat([g["qpos"][..., 3:], g["gripper_width"], g["left_tcp_pose"], g["right_tcp_pose"]], -1)
     assert out.shape[-1] == STATE_DIM, f"state has {out.shape[-1]} dims, expected {STATE_DIM}: agent obs changed?"
     return out
 
@@ -100,7 +104,7 @@ def load_episode(task: str, seed: int, json_path: Path) -> Episode:
     try:
         agent = tj.read_tree(g["obs/agent"])
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
-                       segments=ep["segments"], actions=g["actions"][:], state=state_vector(agent).numpy(),
+                       segments=ep["segments"], actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(),
                        evidence=g["evidence"][:], gate=g["gate"][:], segment=g["segment"][:])
     except KeyError as e:
         raise tj.TrajectoryError(f"{json_path.with_suffix('.h5')} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
@@ -109,10 +113,15 @@ def load_episode(task: str, seed: int, json_path: Path) -> Episode:
 
 
 class DemoDataset(torch.utils.data.Dataset):
-    """Training samples from the episodes under ``root`` (optionally only some tasks / seeds)."""
+    """Training samples from the episodes under ``root`` (optionally only some tasks / seeds).
+
+    cache_images: decode every frame of the asked-for sensors into memory now (``cache_bytes`` of uint8; or later
+    with ``cache_images()``).
+    """
 
     def __init__(self, root: str | os.PathLike, horizon: int = 16, tasks: list[str] | None = None,
-                 seeds: range | set[int] | None = None, sensors: tuple[str, ...] = layout.SENSORS):
+                 seeds: range | set[int] | None = None, sensors: tuple[str, ...] = layout.SENSORS,
+                 cache_images: bool = False):
         unknown = [s for s in sensors if s not in layout.SENSORS]
         if unknown:
             raise ValueError(f"unknown sensors {unknown}; choose from {', '.join(layout.SENSORS)}")
@@ -122,6 +131,29 @@ class DemoDataset(torch.utils.data.Dataset):
         self.episodes = [load_episode(*e) for e in find_episodes(root, tasks, seeds)]
         self.index = np.array([(i, t) for i, ep in enumerate(self.episodes) for t in range(ep.steps)], dtype=np.int64)
         self._files: dict[int, object] = {}  # episode index -> open h5 group (per process)
+        # episode index -> {sensor: uint8 (steps, H, W, 3)}, the frames that have an action (the samples' frames)
+        self._images: list[dict[str, np.ndarray]] | None = None
+        if cache_images:
+            self.cache_images()
+
+    def cache_images(self) -> None:
+        """Decode every episode's frames into memory now; later samples are served from there."""
+        if self._images is None:
+            self._images = [self._decode(ep) for ep in self.episodes]
+
+    def _decode(self, ep: Episode) -> dict[str, np.ndarray]:
+        g = tj.open_h5(ep.h5_path, ep.seed)
+        try:
+            return {s: g[f"obs/sensor_data/{s}/rgb"][: ep.steps] for s in self.sensors}
+        except KeyError as e:
+            raise tj.TrajectoryError(f"{ep.h5_path} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
+        finally:
+            g.file.close()  # no handle outlives the build: forked workers open their own
+
+    @property
+    def cache_bytes(self) -> int:
+        """Bytes of decoded frames held in memory (0 without ``cache_images``)."""
+        return sum(a.nbytes for ep in self._images or [] for a in ep.values())
 
     def __len__(self) -> int:
         return len(self.index)
@@ -134,10 +166,15 @@ class DemoDataset(torch.utils.data.Dataset):
 
     def __getitem__(self, k: int) -> dict:
         i, t = (int(x) for x in self.index[k])
-        ep, g = self.episodes[i], self._group(i)
+        ep = self.episodes[i]
         idx = np.minimum(np.arange(t, t + self.horizon), ep.steps - 1)
         seg = int(ep.segment[t])
-        return dict(images={s: torch.from_numpy(g[f"obs/sensor_data/{s}/rgb"][t]) for s in self.sensors},
+        if self._images is not None:  # a copy: a caller writing into its sample must not change the cache
+            images = {s: torch.from_numpy(self._images[i][s][t].copy()) for s in self.sensors}
+        else:
+            g = self._group(i)
+            images = {s: torch.from_numpy(g[f"obs/sensor_data/{s}/rgb"][t]) for s in self.sensors}
+        return dict(images=images,
                     state=torch.from_numpy(ep.state[t]), actions=torch.from_numpy(ep.actions[idx]),
                     action_mask=torch.from_numpy(np.arange(t, t + self.horizon) < ep.steps),
                     evidence=torch.from_numpy(ep.evidence[t, [layout.SENSORS.index(s) for s in self.sensors]]),

@@ -13,6 +13,7 @@ the last one):
 - ``obs/agent/*`` (T+1, ...) proprio, ``obs/extra/*`` (T+1,) tactile contact flags,
   ``obs/sensor_data/<sensor>/{rgb,segmentation}`` (T+1, H, W, C): images, gzip, one chunk per frame;
 - ``actions`` (T, 12), ``rewards``, ``success``, ``terminated``, ``truncated`` (T,) as ManiSkill writes them;
+  with action noise (DART) also ``expert_actions`` (T, 12), the expert's clean command at each frame (``label_key``);
 - ``env_states/...`` (T+1, ...): the full snapshot of every frame (actors, articulations, controller targets and
   the task's bookkeeping under ``task/``), restorable with ``env.set_state_dict``;
 - EGR extension, per frame (T+1, ...): ``evidence`` (M = 4, over ``layout.SENSORS``), ``gate``, ``focal_area``
@@ -37,6 +38,13 @@ import numpy as np
 SCHEMA = "egr-ms-trajectory"
 SCHEMA_VERSION = 1
 IMAGE_KEYS = ("rgb", "segmentation")  # obs/sensor_data fields kept (camera parameters are not: see the README)
+
+
+def label_key(group: h5py.Group) -> str:
+    """The actions a policy learns from an episode's group: ``expert_actions``, the expert's clean commands, where
+    the episode was collected with action noise (DART, ``demos.collect``: ``actions`` then holds the perturbed,
+    executed ones, which ManiSkill's replay needs), else ``actions``."""
+    return "expert_actions" if "expert_actions" in group else "actions"
 
 
 class TrajectoryError(ValueError):

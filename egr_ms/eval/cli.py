@@ -4,13 +4,15 @@ Usage:
     python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
         [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|RealDistractor|all] [--trials 20] \\
         [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
-        [--benchmark DIR] [--record] --out runs/quick/eval
+        [--benchmark DIR] [--train-data DIR] [--record] --out runs/quick/eval
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
 ``--regime all`` evaluates each segment on its own regimes (NAV: Clean, SingleUseful; MAN: Clean, NoUseless,
 UsefulOnly; touch: Clean, SingleUseful, RealDistractor). ``--segments K`` keeps K segments of each kind, one
 per task in turn (a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what
-is there, so an interrupted evaluation resumes. ``--record`` writes
+is there, so an interrupted evaluation resumes. Suite 1's constant baseline (``mse_const``) is the mean training
+chunk per segment type, from ``--train-data`` (default: the folder each checkpoint was trained on, when it is still
+there; otherwise ``mse_const`` is null, with a warning). ``--record`` writes
 ``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
 views the policy saw at each replanning step (corrupted), head | left wrist | right wrist | pad. Unless
 ``--no-report``, the run ends with ``OUT/report.md`` / ``report.tex`` over everything in OUT.
@@ -22,12 +24,14 @@ from __future__ import annotations
 import argparse
 import logging
 import sys
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from egr_ms.eval import regimes as rg
 from egr_ms.train.checkpoint import CheckpointError
 
 KINDS = ("NAV", "MAN", "touch")
+log = logging.getLogger(__name__)
 
 
 def first_per_kind(segments: list, k: int | None) -> list:
@@ -46,6 +50,39 @@ def first_per_kind(segments: list, k: int | None) -> list:
     return [s for i, s in enumerate(segments) if i in chosen]
 
 
+def suite1_constants(policies: Sequence, tasks: Sequence[str], train_data: str | None
+                     ) -> list[tuple[list, Mapping | None]]:
+    """[(policies, constant baseline or None)]: Suite 1's ``const`` per group of checkpoints.
+
+    With ``train_data`` every checkpoint gets its constants (an unreadable folder is an error: it was asked for).
+    Without, each checkpoint's own training folder (``data`` in the checkpoint), grouped by folder; a checkpoint
+    without one, or whose folder is gone, gets None and a warning, never an error."""
+    from egr_ms.demos.trajectory import TrajectoryError
+    from egr_ms.eval.baselines import train_constants
+    from egr_ms.train.checkpoint import load_checkpoint
+
+    chunk = max(p.chunk for p in policies)
+    if train_data is not None:
+        return [(list(policies), train_constants(train_data, chunk, tasks))]
+    by_data: dict[str | None, list] = {}
+    for p in policies:
+        by_data.setdefault(load_checkpoint(p.path).get("data"), []).append(p)
+    out = []
+    for data, group in by_data.items():
+        const = None
+        if data is None:
+            log.warning("%s stores no training-data folder: pass --train-data for Suite 1's constant baseline",
+                        ", ".join(p.path for p in group))
+        else:
+            try:
+                const = train_constants(data, chunk, tasks)
+            except (TrajectoryError, OSError) as e:
+                log.warning("no constant baseline from %s's training data: %s; pass --train-data",
+                            ", ".join(p.path for p in group), e)
+        out.append((group, const))
+    return out
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -60,6 +97,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=None, help="actions executed per policy call (default chunk / 2)")
     p.add_argument("--out", required=True)
     p.add_argument("--benchmark", default=None, help="benchmark folder (default: the package's)")
+    p.add_argument("--train-data", default=None, metavar="DIR",
+                   help="training demos for Suite 1's constant baseline (default: each checkpoint's own)")
     p.add_argument("--segments", type=int, default=None, metavar="K",
                    help="only K segments per kind, spread over the tasks")
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated subset of NAV, MAN, touch")
@@ -103,6 +142,8 @@ def main(argv: list[str] | None = None) -> dict:
         policies = load_policies(args.ckpt)
         segments = first_per_kind(load_benchmark(args.benchmark, kinds=kinds), args.segments)
         pairs = rg.applicable(segments, args.regime)
+        if args.suite in ("1", "all"):
+            const_groups = suite1_constants(policies, sorted({s.task for s, _ in pairs}), args.train_data)
     except (ValueError, FileNotFoundError, CheckpointError) as e:
         parser.exit(2, f"error: {e}\n")
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
@@ -112,8 +153,9 @@ def main(argv: list[str] | None = None) -> dict:
                          methods=[p.name for p in policies])
     try:
         if args.suite in ("1", "all"):
-            summary["suite1_written"] = len(run_suite1(policies, pairs, out, progress=not args.quiet,
-                                                       operator=args.operator))
+            summary["suite1_written"] = sum(len(run_suite1(group, pairs, out, progress=not args.quiet,
+                                                           operator=args.operator, const=const))
+                                            for group, const in const_groups)
         if args.suite in ("2", "all"):
             summary["suite2_written"] = len(run_suite2(policies, pairs, cfg2, out, progress=not args.quiet))
         if not args.no_report:

@@ -102,7 +102,7 @@ def float_views(images: Mapping[str, torch.Tensor], sensors: Sequence[str]) -> d
 
 def predict_rows(runner: PolicyRunner, images: Mapping[str, torch.Tensor], state: torch.Tensor,
                  instructions: Sequence[str], noise: torch.Tensor, max_rows: int = MAX_ROWS) -> torch.Tensor:
-    """(B, chunk, A) actions for B rows of float views (B, 3, H, W), raw states (B, 36) and noise (B, chunk, A), in
+    """(B, chunk, A) actions for B rows of float views (B, 3, H, W), raw states (B, 33) and noise (B, chunk, A), in
     calls of at most ``max_rows`` rows, each padded to ``MIN_ROWS`` (batch invariance)."""
     b = state.shape[0]
     outs = []

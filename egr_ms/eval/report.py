@@ -7,6 +7,9 @@ Writes ``report.md`` and ``report.tex`` (the same tables), and ``suite2_sr_<kind
 - Suite 1 (paper Table 1 / appendix "Suite 1 per-cell statistics"): one row per (kind / regime panel, method):
   segments n, Full and corrupt MSE mean ± SE, Ratio % ± SE [95% CI] (``stats.suite1_cell``: ratio of means, paired
   bootstrap over segments). Clean panels are left out: their Ratio is 0 by construction (same noise, same views).
+- Suite 1 Clean against the constant baseline: per (kind, method), mean ``mse_full`` beside mean ``mse_const``
+  (the mean training chunk of the segment's type, ``eval.baselines``) and the segments where the policy beats it
+  (``mse_full < mse_const``). Records without ``mse_const`` (older runs, or no training demos) count as n/a.
 - Suite 2 (Table 2 / appendix Suite 2 tables): one row per (kind / regime, method): SR % mean ± SE [bootstrap CI]
   over segments, the pooled n/N with its Wilson 95% interval, and for MAN and touch EC % and Dist (m) likewise.
 - Significance (appendix C.3): one-sided paired Wilcoxon of EGR against each other method on per-segment Delta
@@ -138,6 +141,40 @@ def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
     return rows, sig
 
 
+S1_CONST_HEADER = ["Panel", "Method", "n", "Full MSE", "n_const", "Const MSE", "Full < const"]
+
+
+def _mse_cell(values: np.ndarray) -> str:
+    if values.size == 0:
+        return "n/a"
+    mean, se = stats.mean_se(values)
+    return tables.format_cell(mean, None if math.isnan(se) else se, digits=4)
+
+
+def suite1_const_rows(records: list[dict]) -> list[dict]:
+    """Rows of the Clean table against the constant baseline: does a policy beat the mean training chunk?
+
+    Full MSE is over the panel's n segments; Const MSE and the fraction over the n_const of them whose record has
+    an ``mse_const`` (a missing field or null: n/a)."""
+    rows = []
+    for kind, regime in _panels(records, skip_clean=False):
+        if regime != "Clean":
+            continue
+        methods, cell = _by_segment(records, kind, regime)
+        for m in methods:
+            recs = [rs[0] for rs in cell[m].values()]
+            if not recs:
+                continue
+            paired = np.array([(r["mse_full"], r["mse_const"]) for r in recs if r.get("mse_const") is not None],
+                              dtype=np.float64).reshape(-1, 2)
+            rows.append({"Panel": f"{kind} / {regime}", "Method": m, "n": len(recs),
+                         "Full MSE": _mse_cell(np.array([r["mse_full"] for r in recs], dtype=np.float64)),
+                         "n_const": len(paired), "Const MSE": _mse_cell(paired[:, 1]),
+                         "Full < const": tables.format_fraction(int((paired[:, 0] < paired[:, 1]).sum()),
+                                                                len(paired))})
+    return rows
+
+
 # ---------------------------------------------------------------------------------------------------- Suite 2
 S2_HEADER = ["Condition", "Method", "n_seg", "SR %", "pooled", "Wilson 95% CI", "EC %", "Dist (m)"]
 
@@ -229,6 +266,11 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
                       S1_HEADER, r1, "tab:suite1"),
                      ("Suite 1: one-sided paired Wilcoxon, EGR Delta < baseline Delta",
                       ["Panel", "Comparison", "n", "W", "p"], sig1, "tab:sig-suite1")]
+        const_rows = suite1_const_rows(s1)
+        if const_rows:
+            sections.append(("Suite 1 Clean against the constant baseline (the mean training chunk per task and "
+                             "segment name; MSE on the relevant dims, lower is better)", S1_CONST_HEADER, const_rows,
+                             "tab:suite1-const"))
     if s2:
         r2, wil, fish, bars = suite2_rows(s2)
         sections += [("Suite 2: rollouts (SR, EC: mean ± SE [bootstrap CI] over segments, %; Dist in m)",

@@ -1,16 +1,25 @@
 """Suite 1: inference-only action deviation under a regime (paper Sec. 4.2, appendix C.1).
 
-For a segment with frames F (its ``length`` control steps from the snapshot) and relevant action dims D
+For a segment with frames F = 0..L-1 (its ``length`` L control steps from the snapshot) and relevant action dims D
 (``seg.relevant_dims``: base for NAV, torso + both arms for MAN and touch), per checkpoint and regime:
 
-    MSE_full    = 1/|F| sum_t  mean_{h, d in D} (pi(o_t^full)[h, d]    - a*_t[h, d])^2
-    MSE_corrupt = 1/|F| sum_t  mean_{h, d in D} (pi(o_t^corrupt)[h, d] - a*_t[h, d])^2
+    V_t = {h < H : t + h < L}    (the chunk steps still inside the segment)
+    MSE_full    = 1/|F| sum_t  1/(|V_t| |D|) sum_{h in V_t, d in D} (pi(o_t^full)[h, d]    - a*_t[h, d])^2
+    MSE_corrupt = 1/|F| sum_t  1/(|V_t| |D|) sum_{h in V_t, d in D} (pi(o_t^corrupt)[h, d] - a*_t[h, d])^2
+    MSE_const   = the same with pi(o_t) replaced by c[task, segment name], the constant baseline
     Delta = MSE_corrupt - MSE_full,    Ratio = 100 * Delta / MSE_full (%)
 
-in the env's normalised action units, where a*_t = seg.actions[t : t + H] is the demonstration's chunk from frame
-t (H the policy's chunk) and the mean over h runs over the chunk steps the segment's stored actions cover (always
-all H for H <= 32, ``CHUNK_MAX``). The paper writes a squared norm over D; we average over the |D| dims and the H
-steps (a per-element MSE, "per-frame action MSE"), which only rescales every number of a kind by the same factor.
+in the env's normalised action units, where a*_t[h] = seg.actions[t + h] is the demonstration's chunk from frame
+t (H the policy's chunk). A chunk step past the segment's end is not scored: ``seg.actions`` runs on into the next
+segment's actions (up to ``CHUNK_MAX`` - 1 past the end), which belong to another skill and would make a short
+segment's score mostly about what follows it. Every frame keeps its step h = 0, so |V_t| >= 1; each record's
+``scored_steps`` is sum_t |V_t|. The paper writes a squared norm over D; we average over the |D| dims and the
+valid steps (a per-element MSE, "per-frame action MSE"), which only rescales every number of a kind by the same
+factor.
+
+The constant baseline c (``eval.baselines.constant_chunks``) is the per-step mean of the same masked chunks over
+the training demos' segments of that task and name: what a policy that ignored its observations would best
+output. ``mse_const`` is null when no training demos were given or they hold no such segment.
 
 Observations o_t: the demo's frames, reproduced by replaying ``seg.actions`` from the snapshot in a rebuilt scene
 (``demos.benchmark.restore``), so nothing but the snapshot is stored. o_t^corrupt: the same frames with the regime's
@@ -21,13 +30,14 @@ Noise: the flow-matching noise of frame t is drawn from a generator seeded by (s
 the full and the corrupted pass, every regime and every checkpoint (methods are compared on the same draws; with
 Clean the two passes are then identical and MSE_corrupt == MSE_full exactly). All of a segment's frames go to the
 policy in padded batches (``policies.predict_rows``). One record per (checkpoint, segment, regime) is appended to
-``suite1.jsonl``; re-running skips those present.
+``suite1.jsonl``; re-running skips those present. Records without ``scored_steps`` were scored on chunks running
+past the segment's end: a run refuses to resume into them (the table would mix two targets).
 """
 
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from itertools import groupby
 from pathlib import Path
 
@@ -37,6 +47,7 @@ import torch
 from egr_ms import layout
 from egr_ms.demos.benchmark import restore
 from egr_ms.eval import regimes as rg
+from egr_ms.eval.baselines import ConstKey, const_chunk
 from egr_ms.eval.policies import Policy, float_views, predict_rows
 from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog, check_settings
 
@@ -46,7 +57,7 @@ log = logging.getLogger(__name__)
 def replay_frames(env, seg, distractor_seed: int | None = None) -> dict:
     """The segment's frames 0..length-1 from the snapshot, replaying its demo actions.
 
-    Returns ``images`` {sensor: uint8 (L, H, W, 3)}, ``state`` (L, 36) raw proprio and ``instruction``.
+    Returns ``images`` {sensor: uint8 (L, H, W, 3)}, ``state`` (L, 33) raw proprio and ``instruction``.
     """
     from egr_ms.demos.dataset import state_vector
 
@@ -66,17 +77,22 @@ def replay_frames(env, seg, distractor_seed: int | None = None) -> dict:
                 state=torch.stack([f[1] for f in frames]), instruction=env.instructions[0])
 
 
-def target_chunks(actions: np.ndarray, frames: int, chunk: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Ground-truth chunks (L, H, A) a*_t = actions[t : t + H] and their validity mask (L, H): steps past the stored
-    actions are False (and zero-filled).
+def target_chunks(actions: np.ndarray, frames: int, chunk: int, end: int | None = None
+                  ) -> tuple[torch.Tensor, torch.Tensor]:
+    """Ground-truth chunks (L, H, A) a*_t = actions[t : t + H] and their validity mask (L, H): steps at or past
+    ``end`` (Suite 1: the segment's length, so the next segment's actions are not scored; default: the stored
+    actions' end) are False and zero-filled.
 
-    >>> gt, m = target_chunks(np.arange(4.0)[:, None], frames=3, chunk=3)
-    >>> gt[..., 0].tolist(), m.tolist()
-    ([[0.0, 1.0, 2.0], [1.0, 2.0, 3.0], [2.0, 3.0, 0.0]], [[True, True, True], [True, True, True], [True, True, False]])
+    >>> gt, m = target_chunks(np.arange(5.0)[:, None], frames=3, chunk=3, end=3)
+    >>> gt[..., 0].tolist()
+    [[0.0, 1.0, 2.0], [1.0, 2.0, 0.0], [2.0, 0.0, 0.0]]
+    >>> m.tolist()
+    [[True, True, True], [True, True, False], [True, False, False]]
     """
     a = torch.as_tensor(actions, dtype=torch.float32)
+    stop = a.shape[0] if end is None else min(end, a.shape[0])
     idx = torch.arange(frames)[:, None] + torch.arange(chunk)[None]  # (L, H)
-    mask = idx < a.shape[0]
+    mask = idx < stop
     gt = a[idx.clamp(max=a.shape[0] - 1)] * mask[..., None]
     return gt, mask
 
@@ -102,7 +118,7 @@ def frame_noise(seg_id: str, frames: int, chunk: int, action_dim: int) -> torch.
 
 def corrupted_frames(seg, regime: str, clean: dict, env, operator: str = "erase"
                      ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
-    """({sensor: float (L, 3, H, W)}, state (L, 36)): the segment's frames under ``regime`` (module docstring).
+    """({sensor: float (L, 3, H, W)}, state (L, 33)): the segment's frames under ``regime`` (module docstring).
     The state is the clean one except for RealDistractor, whose replay may differ physically (a bumped object)."""
     if regime == "RealDistractor":
         frames = replay_frames(env, seg, rg.distractor_seed(seg.id))
@@ -112,9 +128,38 @@ def corrupted_frames(seg, regime: str, clean: dict, env, operator: str = "erase"
     return rg.corrupt_views(views, rg.regime_mask(seg, regime), layout.SENSORS, gen, operator=operator), clean["state"]
 
 
+def check_segment_targets(records: Sequence[dict], ckpt_id: str, path: Path) -> None:
+    """Refuse to resume into records of this checkpoint scored before chunks stopped at the segment's end (they
+    lack ``scored_steps``): their MSEs include the next segment's actions, and a table would mix both targets."""
+    old = sum(1 for r in records if r.get("ckpt_id") == ckpt_id and "scored_steps" not in r)
+    if old:
+        raise ValueError(f"{path} holds {old} Suite 1 records of this checkpoint scored on target chunks that run "
+                         "past the segment's end (no scored_steps field); move that file away to redo Suite 1, "
+                         "or choose another --out")
+
+
+def const_mse(const: torch.Tensor | None, gt: torch.Tensor, mask: torch.Tensor, dims: Sequence[int]
+              ) -> float | None:
+    """MSE of the constant chunk (H, A), the same for every frame, against the targets: the baseline's score.
+
+    >>> gt, m = target_chunks(np.array([[1.0], [3.0], [9.0]]), frames=2, chunk=2, end=2)
+    >>> const_mse(torch.tensor([[2.0], [0.0]]), gt, m, [0])  # frame 0: (1 + 9) / 2, frame 1: (1) / 1
+    3.0
+    """
+    if const is None:
+        return None
+    pred = const.to(gt.dtype).expand(gt.shape[0], *const.shape)
+    return float(frame_mse(pred, gt, mask, dims).mean())
+
+
 def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], out: str | Path,
-               progress: bool = True, operator: str = "erase") -> list[dict]:
-    """Evaluate every missing (policy, segment, regime) record; returns the records written now."""
+               progress: bool = True, operator: str = "erase",
+               const: Mapping[ConstKey, torch.Tensor] | None = None) -> list[dict]:
+    """Evaluate every missing (policy, segment, regime) record; returns the records written now.
+
+    ``const``: the constant baseline {(task, segment name): (H', A) chunk, H' >= every policy's chunk}
+    (``baselines.train_constants`` of the training demos); None leaves ``mse_const`` null (with a warning).
+    """
     import gymnasium as gym
     from tqdm import tqdm
 
@@ -123,7 +168,9 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
     for pol in policies:
         check_settings(results.records, pol.ckpt_id, {"operator": operator}, results.path)
+        check_segment_targets(results.records, pol.ckpt_id, results.path)
     written: list[dict] = []
+    warned = False
     pairs = sorted(pairs, key=lambda p: (p[0].task, p[0].id))
     env, env_task = None, None
     bar = tqdm(total=len(pairs) * len(policies), desc="suite 1", unit="rec", disable=not progress)
@@ -135,6 +182,9 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
             bar.update(len(group) * len(policies) - len(todo))
             if not todo:
                 continue
+            if not warned:
+                _warn_const(const, pairs)
+                warned = True
             if env_task != seg.task:
                 if env is not None:
                     env.close()
@@ -145,7 +195,8 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
             corrupt = {r: corrupted_frames(seg, r, clean, env.unwrapped, operator)
                        for r in dict.fromkeys(r for _, r in todo)}
             for pol in dict.fromkeys(p for p, _ in todo):
-                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], operator):
+                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], operator,
+                                     const):
                     results.append(rec)
                     written.append(rec)
                     bar.update(1)
@@ -156,11 +207,25 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     return written
 
 
+def _warn_const(const: Mapping[ConstKey, torch.Tensor] | None, pairs: Sequence[tuple[object, str]]) -> None:
+    """Say once per run why some records will carry ``mse_const: null``."""
+    if const is None:
+        log.warning("no constant baseline (no training demos found; see --train-data): mse_const is null in the "
+                    "Suite 1 records written now")
+        return
+    missing = sorted({(s.task, s.name) for s, _ in pairs} - set(const))
+    if missing:
+        log.warning("the training demos have no frames of %d segment types (mse_const null for them): %s",
+                    len(missing), ", ".join(f"{t} / {n}" for t, n in missing))
+
+
 def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str],
-              operator: str = "erase") -> list[dict]:
+              operator: str = "erase", const: Mapping[ConstKey, torch.Tensor] | None = None) -> list[dict]:
     cfg = pol.runner.cfg
     n = seg.length
-    gt, mask = target_chunks(seg.actions, n, cfg.chunk)
+    gt, mask = target_chunks(seg.actions, n, cfg.chunk, end=n)
+    mse_const = None if const is None else const_mse(const_chunk(const, seg.task, seg.name, cfg.chunk), gt, mask,
+                                                     seg.relevant_dims)
     noise = frame_noise(seg.id, n, cfg.chunk, cfg.action_dim)
     instr = [clean["instruction"]] * n
     pick = lambda views: {s: views[s] for s in pol.runner.sensors}  # noqa: E731
@@ -173,8 +238,8 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
         mse_full, mse_corrupt = float(full.mean()), float(cor.mean())
         out.append(dict(suite=1, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, segment=seg.id,
                         task=seg.task, kind=seg.kind, skill=seg.skill, regime=regime, frames=n, chunk=cfg.chunk,
-                        dims=list(seg.relevant_dims), mse_full=mse_full, mse_corrupt=mse_corrupt,
-                        delta=mse_corrupt - mse_full,
+                        dims=list(seg.relevant_dims), scored_steps=int(mask.sum()), mse_full=mse_full,
+                        mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
                         corrupted=list(seg.regimes[regime]), operator=operator))
     return out

@@ -106,6 +106,15 @@ def format_cell(
     return text + marker
 
 
+def format_fraction(k: int, n: int) -> str:
+    """'k/n (pct%)' for a count of n (e.g. segments where a policy beats a baseline); "n/a" when n is 0.
+
+    >>> format_fraction(3, 4), format_fraction(0, 0)
+    ('3/4 (75%)', 'n/a')
+    """
+    return f"{k}/{n} ({100 * k / n:.0f}%)" if n else "n/a"
+
+
 def format_p(p: float, digits: int = 4, marker: str | None = None) -> str:
     """A p-value with `digits` decimals and its marker (computed from p unless given), as the significance tables.
 

@@ -2,12 +2,14 @@
 
 Usage:
     python -m egr_ms.train [--egr | --moddrop | --augment] [--gating uniform] [--data demos/train] [--out DIR]
-                           [--steps N] [--batch-size N] [--profile quick|smoke|paper] [--resume]
+                           [--steps N] [--batch-size N] [--profile quick|smoke|paper] [--threads N] [--resume]
     torchrun --nproc-per-node 2 -m egr_ms.train --egr ...    # DDP (gloo on the CPU, nccl on CUDA)
 
 ``--augment`` trains the flow loss on inputs corrupted by EGR's training operator with no consistency terms (is
 EGR just augmentation?); ``--egr --gating uniform`` weights every sensor equally (does the evidence matter?).
 The run writes ``checkpoint.pt`` (atomic, for ``--resume``), ``metrics.csv`` and finally ``policy.pt``.
+``--threads`` defaults to this process's share of the cores not held by other egr_ms training runs on the machine
+(``egr_ms.train.threads``; capped by ``OMP_NUM_THREADS`` when set); the start line says what it chose.
 """
 
 from __future__ import annotations
@@ -43,8 +45,16 @@ def parse_config(argv: list[str] | None = None):
     parser.add_argument("--lr", type=float, default=None)
     parser.add_argument("--seed", type=int, default=None)
     parser.add_argument("--num-workers", type=int, default=None)
+    parser.add_argument("--keep-every", type=int, default=None,
+                        help="also keep out/policy_step<N>.pt every N steps (learning curves)")
+    parser.add_argument("--flow-samples", type=int, default=None, help="(noise, time) draws per sample")
+    parser.add_argument("--keypoints", type=int, default=None, help="spatial-softmax keypoints per image (0: off)")
+    parser.add_argument("--threads", type=int, default=None,
+                        help="torch threads of this process (default: its share of the cores other runs leave free)")
     parser.add_argument("--resume", action="store_true", help="continue out/checkpoint.pt on the same schedule")
     args = parser.parse_args(argv)
+    if args.threads is not None and args.threads < 1:
+        parser.error(f"--threads must be >= 1, got {args.threads}")
     try:
         profile = get_profile(args.profile)
     except ValueError as e:
@@ -58,8 +68,13 @@ def parse_config(argv: list[str] | None = None):
     if args.grad_through_clean:
         egr = replace(egr, detach_clean=False)
     overrides = dict(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                     num_workers=args.num_workers)
+                     num_workers=args.num_workers, flow_samples=args.flow_samples)
     overrides = {k: v for k, v in overrides.items() if v is not None}
+    if args.keypoints is not None:
+        try:
+            overrides["policy"] = replace(cfg.policy, keypoints=args.keypoints)
+        except ValueError as e:
+            parser.error(str(e))
     if overrides.get("steps", cfg.steps) <= cfg.warmup_steps:  # a short --steps run keeps 10% warmup
         overrides["warmup_steps"] = overrides["steps"] // 10
     try:
@@ -77,7 +92,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     parser, cfg, args, out = parse_config(argv)
     try:
-        summary = train(cfg, args.data, out, resume=args.resume)
+        summary = train(cfg, args.data, out, resume=args.resume, threads=args.threads, keep_every=args.keep_every)
     except (CheckpointError, TrajectoryError, ValueError) as e:
         parser.exit(2, f"error: {e}\n")
     if "policy" in summary:

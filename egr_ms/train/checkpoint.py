@@ -2,7 +2,7 @@
 
 A checkpoint is one ``torch.save`` dict, written atomically: the policy's weights and config, the training config,
 the fitted state / action normalisers, the tokenizer vocabulary, the training data's fingerprint, and (for resume)
-the optimizer state and step. ``PolicyRunner`` turns raw observations (uint8 images, the 36-dim proprio
+the optimizer state and step. ``PolicyRunner`` turns raw observations (uint8 images, the 33-dim proprio
 ``state_vector``, instructions) into action chunks in the env's units, the same way for every method: the
 three methods' checkpoints differ in weights only, so inference costs the same (zero overhead, by construction).
 """
@@ -19,7 +19,7 @@ from egr_ms.fileio import atomic_path
 from egr_ms.normalize import QuantileNormalizer
 from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer, images_to_float
 
-FORMAT = "egr-ms-checkpoint-v1"
+FORMAT = "egr-ms-checkpoint-v2"  # v2: 33-dim state (no base velocity), keypoint tokens
 
 
 class CheckpointError(ValueError):
@@ -42,6 +42,10 @@ def load_checkpoint(path: str | os.PathLike) -> dict:
         ckpt = torch.load(path, map_location="cpu", weights_only=False)
     except Exception as e:  # torch raises several types for truncated / foreign pickles
         raise CheckpointError(f"corrupt or unreadable checkpoint {path} ({type(e).__name__}: {e})") from e
+    if isinstance(ckpt, dict) and str(ckpt.get("format", "")).startswith("egr-ms-checkpoint-") \
+            and ckpt["format"] != FORMAT:
+        raise CheckpointError(f"{path} was written by another egr-ms version ({ckpt['format']}, this one reads "
+                              f"{FORMAT}: the policy's inputs or layers changed); retrain it")
     if not isinstance(ckpt, dict) or ckpt.get("format") != FORMAT:
         raise CheckpointError(f"{path} is not an egr-ms checkpoint (format {FORMAT!r})")
     return ckpt
@@ -89,7 +93,7 @@ class PolicyRunner:
     def predict(self, images: Mapping[str, torch.Tensor], state: torch.Tensor, instructions: Sequence[str],
                 noise: torch.Tensor | None = None, generator: torch.Generator | None = None) -> torch.Tensor:
         """(B, chunk, 12) actions in env units. ``images``: {sensor: uint8 (B, H, W, 3) or float (B, 3, H, W)
-        in [-1, 1]}; ``state``: raw (B, 36); ``noise``: (B, chunk, 12) to compare methods on the same draws."""
+        in [-1, 1]}; ``state``: raw (B, 33); ``noise``: (B, chunk, 12) to compare methods on the same draws."""
         b = self.batch(images, state, instructions)
         tokens = self.policy.embed_sensors(b["float_images"])
         prefix = self.policy.embed_prefix(tokens, None, b["lang_tokens"], b["lang_mask"], b["state"])

@@ -26,6 +26,7 @@ from egr_ms.normalize import QuantileNormalizer
 from egr_ms.objective import METHODS, EGRConfig, training_loss
 from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from egr_ms.train.threads import ThreadClaim, claim_threads, one_thread_worker
 
 
 @dataclass(frozen=True)
@@ -42,8 +43,19 @@ class TrainConfig:
     eps: float = 1e-8
     weight_decay: float = 1e-10
     grad_clip: float = 1.0  # global-norm clip
+    # (noise, time) draws of the flow loss per sample (openpi: 1). The prefix, the costly part, is computed once and
+    # the narrow action expert runs once per draw: a lower-variance estimate of the same loss for little compute
+    flow_samples: int = 1
+    # Action normalisation (pi0.5's q01 / q99) widens a narrower range to this span (env actions lie in [-1, 1]).
+    # A sparse dim, such as an arm's sideways command, spans 0.12 between q01 and q99: pi0.5's rule magnified its
+    # rare large commands to 17 normalised units, and their squared errors swamped the flow loss (README, Policy)
+    action_min_span: float = 1.0
     seed: int = 0
     num_workers: int = 8  # DataLoader workers per rank (paper: 8)
+    # Decode every training frame once into memory (quick profile: ~19 k frames x 4 sensors, ~0.8 GB per rank)
+    # instead of gzip-decoding each sample's four frames every draw; the samples are the same bytes. Changes no
+    # result, so a run may resume with it flipped (RESULT_NEUTRAL).
+    cache_images: bool = True
     log_every: int = 10
     ckpt_every: int = 500
     policy: PolicyConfig = field(default_factory=PolicyConfig)
@@ -52,11 +64,15 @@ class TrainConfig:
     def __post_init__(self):
         if self.method not in METHODS:
             raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
-        for name in ("steps", "batch_size", "log_every", "ckpt_every"):
+        for name in ("steps", "batch_size", "log_every", "ckpt_every", "flow_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
         if not 0 <= self.warmup_steps < self.steps:
             raise ValueError(f"warmup_steps must be in [0, steps={self.steps}), got {self.warmup_steps}")
+
+
+# TrainConfig fields that change how fast a run goes, not what it computes: a resumed run may differ in them
+RESULT_NEUTRAL = ("cache_images",)
 
 
 class LossModule(torch.nn.Module):
@@ -67,7 +83,8 @@ class LossModule(torch.nn.Module):
         self.policy, self.cfg = policy, cfg
 
     def forward(self, batch: dict, generator: torch.Generator):
-        return training_loss(self.policy, batch, self.cfg.method, self.cfg.egr, generator)
+        return training_loss(self.policy, batch, self.cfg.method, self.cfg.egr, generator,
+                             flow_samples=self.cfg.flow_samples)
 
 
 def learning_rate(cfg: TrainConfig, step: int) -> float:
@@ -148,13 +165,22 @@ def _dist() -> tuple[int, int]:
 
 
 def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool = False,
-          progress: bool = True, benchmark_dir: str | os.PathLike | None = None) -> dict:
+          progress: bool = True, benchmark_dir: str | os.PathLike | None = None, threads: int | None = None,
+          keep_every: int | None = None) -> dict:
     """Train ``cfg.method`` on the demos under ``data``; checkpoints and ``metrics.csv`` go to ``out``.
 
     ``resume`` continues from ``out/checkpoint.pt`` (same config and data, else a ``CheckpointError``); without it
-    an existing checkpoint is an error too, so finished work is never overwritten by accident. Returns a summary
+    an existing checkpoint is an error too, so finished work is never overwritten by accident. ``threads``: torch
+    threads of this process; None takes its share of the cores other training runs on the machine leave free
+    (``egr_ms.train.threads``), registered for the run and rebalanced as runs start and end. Returns a summary
     (final losses, step time, where ``policy.pt`` is).
     """
+    with claim_threads(threads) as claim:
+        return _train(cfg, data, out, resume, progress, benchmark_dir, claim, keep_every)
+
+
+def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool, progress: bool,
+           benchmark_dir: str | os.PathLike | None, claim: ThreadClaim, keep_every: int | None = None) -> dict:
     from tqdm import tqdm
 
     from egr_ms.demos.dataset import DemoDataset
@@ -177,7 +203,8 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
             raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
         ckpt = load_checkpoint(ckpt_path)
         now, then = asdict(cfg), ckpt["train_config"]
-        diff = {k: (then.get(k), now.get(k)) for k in then.keys() | now.keys() if then.get(k) != now.get(k)}
+        diff = {k: (then.get(k), now.get(k)) for k in then.keys() | now.keys()
+                if then.get(k) != now.get(k) and k not in RESULT_NEUTRAL}
         if diff:
             raise CheckpointError(f"{ckpt_path} was trained with another config; differing (checkpoint, now): {diff}")
         if ckpt["data_fingerprint"] != fingerprint:
@@ -187,7 +214,7 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
     if ckpt is None:
         tokenizer = WordTokenizer.build(dataset.instructions())
         state_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_states()))
-        action_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_actions()))
+        action_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_actions()), cfg.action_min_span)
     else:
         tokenizer = WordTokenizer.from_dict(ckpt["tokenizer"])
         state_norm = QuantileNormalizer.from_state_dict(ckpt["state_norm"])
@@ -204,10 +231,19 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
     step_fn = LossModule(model, cfg)
     if world > 1:  # ModDrop's mask tokens (unused by the other methods) make some parameters gradient-free
         step_fn = torch.nn.parallel.DistributedDataParallel(step_fn, find_unused_parameters=True)
+    t_data = time.perf_counter()
+    if cfg.cache_images:  # after every check that can refuse the run: decoding takes seconds
+        dataset.cache_images()
+    if rank == 0:  # the start line: what this run uses of the machine
+        cache = (f"{dataset.cache_bytes / 2**30:.2f} GiB of frames in memory "
+                 f"(decoded in {time.perf_counter() - t_data:.1f} s)" if cfg.cache_images else "frames read per sample")
+        print(f"train {cfg.method}: {len(dataset)} samples from {len(dataset.episodes)} episodes; {claim.threads} "
+              f"torch thread{'s' if claim.threads != 1 else ''} per rank ({claim.why}), {world} rank"
+              f"{'s' if world != 1 else ''}, {cfg.num_workers} loader workers of 1 thread; {cache}", flush=True)
     loader = torch.utils.data.DataLoader(
         dataset, batch_sampler=StepBatches(len(dataset), cfg.batch_size, cfg.seed, start, cfg.steps, rank, world),
         collate_fn=Collate(tokenizer, state_norm, action_norm, cfg.policy.max_lang_len),
-        num_workers=cfg.num_workers, persistent_workers=False)
+        num_workers=cfg.num_workers, persistent_workers=False, worker_init_fn=one_thread_worker)
     meta = dict(policy_config=asdict(cfg.policy), train_config=asdict(cfg), tokenizer=tokenizer.to_dict(),
                 state_norm=state_norm.state_dict(), action_norm=action_norm.state_dict(),
                 data_fingerprint=fingerprint, data=str(data), sensors=list(cfg.policy.sensors),
@@ -221,6 +257,8 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
     step = start
     model.train()
     for step, batch in enumerate(loader, start=start):
+        if claim.rebalance() and rank == 0:  # another run started or ended on this machine
+            bar.write(f"step {step}: {claim.threads} torch thread{'s' if claim.threads != 1 else ''} ({claim.why})")
         t0 = time.perf_counter()
         batch = _to(batch, device)
         lr = learning_rate(cfg, step)
@@ -244,6 +282,9 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
             _append_log(log_path, rows)
             rows = []
             save_checkpoint(ckpt_path, model=model.state_dict(), optimizer=opt.state_dict(), step=step + 1, **meta)
+        if rank == 0 and keep_every and (step + 1) % keep_every == 0 and step + 1 < cfg.steps:
+            # snapshots for a learning curve over steps (python -m egr_ms.eval takes them as any policy.pt)
+            save_checkpoint(out / f"policy_step{step + 1}.pt", model=model.state_dict(), step=step + 1, **meta)
     bar.close()
     summary = dict(method=cfg.method, steps=cfg.steps, resumed_from=start, **{k: v for k, v in last.items()
                                                                             if k != "step"})
