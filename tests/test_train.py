@@ -124,3 +124,14 @@ def test_ddp_with_two_cpu_processes(demos, tmp_path):
     assert "1 torch thread per rank (default: " in res.stdout and "2 ranks" in res.stdout  # rank 0's start line
     ckpt = load_checkpoint(tmp_path / "ddp" / "policy.pt")
     assert ckpt["step"] == 2 and ckpt["train_config"]["batch_size"] == 4
+
+
+def test_learning_curve_snapshots_and_the_action_span_floor(demos, tmp_path):
+    """--keep-every leaves loadable policy_step<N>.pt snapshots before the end (not at it: that is policy.pt), and
+    the action normaliser fitted for the run never magnifies a dim more than 2 / action_min_span."""
+    trainer.train(tiny(), demos, tmp_path / "run", progress=False, keep_every=2)
+    snaps = sorted(p.name for p in (tmp_path / "run").glob("policy_step*.pt"))
+    assert snaps == ["policy_step2.pt", "policy_step4.pt"]
+    runner = PolicyRunner.load(tmp_path / "run" / "policy_step4.pt")
+    norm = runner.action_norm
+    assert ((norm.q99 - norm.q01) >= 1.0 - 1e-6).all()
