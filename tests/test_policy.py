@@ -209,9 +209,9 @@ def test_moddrop_token_replacement():
     tokens = pol.embed_sensors(images_to_float(make_batch(3, torch.Generator().manual_seed(0))["images"]))
     drop = torch.tensor([[True, False], [False, False], [False, True]])
     out = pol.drop_sensor_tokens(tokens, drop)
-    assert torch.equal(out["head"][0], (pol.mask_token[0] + pol.pos_0).expand(4, -1))
+    assert torch.equal(out["head"][0], (pol.mask_token[0] + pol.pos_0).expand(4 + 1, -1))  # + the keypoint token
     assert torch.equal(out["head"][1:], tokens["head"][1:]) and torch.equal(out["tactile"][:2], tokens["tactile"][:2])
-    assert torch.equal(out["tactile"][2], (pol.mask_token[1] + pol.pos_1).expand(1, -1))
+    assert torch.equal(out["tactile"][2], (pol.mask_token[1] + pol.pos_1).expand(1 + 1, -1))
 
 
 def test_inputs_checked():
