@@ -69,6 +69,18 @@ def format_number(x: float, digits: int = 2, signed: bool = False) -> str:
     return f"{x:+.{digits}f}" if signed else f"{x:.{digits}f}"
 
 
+def mse_digits(mean: float) -> int:
+    """Decimals for an MSE cell: 4 as the paper prints, more below 1e-3 so that 3 significant digits show (touch
+    slides' MSEs are about 2e-5, which 4 decimals print as 0.0000).
+
+    >>> mse_digits(0.0616), mse_digits(2.57e-5), mse_digits(0.0)
+    (4, 7, 4)
+    """
+    if not mean or not math.isfinite(mean) or abs(mean) >= 1e-3:
+        return 4
+    return 2 - math.floor(math.log10(abs(mean)))
+
+
 def format_ci(ci: tuple[float, float], digits: int = 1, signed: bool = False) -> str:
     """'[lo, hi]' as the paper prints intervals.
 
