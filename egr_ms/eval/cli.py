@@ -55,18 +55,17 @@ def suite1_constants(policies: Sequence, tasks: Sequence[str], train_data: str |
     """[(policies, constant baseline or None)]: Suite 1's ``const`` per group of checkpoints.
 
     With ``train_data`` every checkpoint gets its constants (an unreadable folder is an error: it was asked for).
-    Without, each checkpoint's own training folder (``data`` in the checkpoint), grouped by folder; a checkpoint
+    Without, each checkpoint's own training folder (``PolicyRunner.data``), grouped by folder; a checkpoint
     without one, or whose folder is gone, gets None and a warning, never an error."""
     from egr_ms.demos.trajectory import TrajectoryError
     from egr_ms.eval.baselines import train_constants
-    from egr_ms.train.checkpoint import load_checkpoint
 
     chunk = max(p.chunk for p in policies)
     if train_data is not None:
         return [(list(policies), train_constants(train_data, chunk, tasks))]
     by_data: dict[str | None, list] = {}
     for p in policies:
-        by_data.setdefault(load_checkpoint(p.path).get("data"), []).append(p)
+        by_data.setdefault(p.runner.data, []).append(p)
     out = []
     for data, group in by_data.items():
         const = None

@@ -129,9 +129,8 @@ def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
             c = cells[m]
             ratio = tables.format_cell(c.ratio, c.ratio_se, (c.ratio_low, c.ratio_high), signed=True)
             rows.append({"Panel": f"{kind} / {regime}", "Method": m, "n": c.n,
-                         "Full MSE": tables.format_cell(c.full_mean, c.full_se, digits=tables.mse_digits(c.full_mean)),
-                         "Corrupt MSE": tables.format_cell(c.corrupt_mean, c.corrupt_se,
-                                                           digits=tables.mse_digits(c.corrupt_mean)),
+                         "Full MSE": tables.format_mse(c.full_mean, c.full_se),
+                         "Corrupt MSE": tables.format_mse(c.corrupt_mean, c.corrupt_se),
                          "Ratio %": tables.bold(ratio) if m in best else ratio})
         if EGR in methods:
             for b in methods:
@@ -149,7 +148,7 @@ def _mse_cell(values: np.ndarray) -> str:
     if values.size == 0:
         return "n/a"
     mean, se = stats.mean_se(values)
-    return tables.format_cell(mean, None if math.isnan(se) else se, digits=tables.mse_digits(mean))
+    return tables.format_mse(mean, None if math.isnan(se) else se)
 
 
 def suite1_const_rows(records: list[dict]) -> list[dict]:

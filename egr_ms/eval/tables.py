@@ -81,6 +81,15 @@ def mse_digits(mean: float) -> int:
     return 2 - math.floor(math.log10(abs(mean)))
 
 
+def format_mse(mean: float, se: float | None = None) -> str:
+    """'mean ± SE' of an MSE with ``mse_digits`` decimals.
+
+    >>> format_mse(0.0616, 0.0105), format_mse(2.57e-5)
+    ('0.0616 ± 0.0105', '0.0000257')
+    """
+    return format_cell(mean, se, digits=mse_digits(mean))
+
+
 def format_ci(ci: tuple[float, float], digits: int = 1, signed: bool = False) -> str:
     """'[lo, hi]' as the paper prints intervals.
 

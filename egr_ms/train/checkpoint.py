@@ -63,6 +63,7 @@ class PolicyRunner:
         self.action_norm = QuantileNormalizer.from_state_dict(ckpt["action_norm"])
         self.method, self.device = ckpt["train_config"]["method"], device
         self.train_config = ckpt["train_config"]
+        self.data = ckpt.get("data")  # the demo folder it was trained on (None in checkpoints that do not say)
 
     @classmethod
     def load(cls, path: str | os.PathLike, device: str = "cpu") -> PolicyRunner:
