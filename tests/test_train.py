@@ -112,6 +112,12 @@ def test_cli_errors_name_the_problem(capsys):
     with pytest.raises(SystemExit):
         main(["--moddrop", "--gating", "uniform"])
     assert "only apply to --egr" in capsys.readouterr().err
+    for flags, message in ((["--keep-every", "0"], "--keep-every must be >= 1, got 0"),
+                           (["--flow-samples", "0"], "flow_samples must be >= 1, got 0"),
+                           (["--keypoints", "-1"], "keypoints must be >= 0, got -1")):
+        with pytest.raises(SystemExit):
+            main(flags)
+        assert message in capsys.readouterr().err
 
 
 def test_ddp_with_two_cpu_processes(demos, tmp_path):

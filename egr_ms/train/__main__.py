@@ -55,6 +55,8 @@ def parse_config(argv: list[str] | None = None):
     args = parser.parse_args(argv)
     if args.threads is not None and args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
+    if args.keep_every is not None and args.keep_every < 1:
+        parser.error(f"--keep-every must be >= 1, got {args.keep_every}")
     try:
         profile = get_profile(args.profile)
     except ValueError as e:
