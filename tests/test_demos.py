@@ -348,3 +348,32 @@ def test_dart_noise_perturbs_the_executed_actions_and_keeps_the_experts_labels(d
         env.close()
     with pytest.raises(tj.TrajectoryError, match="action noise"):
         col.collect([TASK], episodes=2, seed=100, out=demos[0], progress=False, noise=noise)
+
+
+def test_touch_demos_show_the_stop_they_end_with(tmp_path, monkeypatch):
+    """A touch demo keeps SETTLE_STEPS frames of the expert holding on the feature after its success, counted to
+    the slide: the dataset then has stopped slide frames on the feature; a folder of demos recorded with another
+    SETTLE_STEPS refuses to be extended."""
+    from egr_ms.demos.dataset import load_episode
+    from egr_ms.envs.touch_task import SlideToFeatureTask
+
+    task = "EGR-RodCode-v0"
+    settle = SlideToFeatureTask.SETTLE_STEPS
+    assert settle > 0 and col.settle_steps("EGR-PushBlock-v0") == 0
+    col.collect([task], episodes=1, seed=0, out=tmp_path, progress=False)
+    meta = tj.read_meta(tmp_path / task / "traj_0.json")["episodes"][0]
+    assert meta["settle_steps"] == settle
+    ep = load_episode(task, 0, tmp_path / task / "traj_0.json")
+    slide = ep.segments[-1]
+    assert slide["end"] == ep.steps + 1 and (ep.segment[slide["start"]:] == len(ep.segments) - 1).all()
+    with h5py.File(tmp_path / task / "traj_0.h5") as f:
+        success = f["traj_0/success"][:]
+    assert success[-settle:].all() and not success[: -settle - 1].any()  # the first success, then the hold
+    slide_speed = ep.actions[slide["start"] + 5, layout.RIGHT_ARM][1]
+    held = ep.actions[-settle + 2:, layout.RIGHT_ARM][:, 1]  # two frames in: the stop has settled
+    assert slide_speed > 0.03 and (np.abs(held) < 0.2 * slide_speed).all()
+    assert (ep.evidence[-settle:, layout.SENSORS.index(layout.TACTILE)] > 0.9).all()  # the pad is on the code
+    DemoDataset(tmp_path)[len(DemoDataset(tmp_path)) - 1]  # every frame's segment is one of the episode's
+    monkeypatch.setattr(SlideToFeatureTask, "SETTLE_STEPS", 0)
+    with pytest.raises(tj.TrajectoryError, match="settle frames"):
+        col.collect([task], episodes=2, seed=0, out=tmp_path, progress=False)

@@ -124,6 +124,7 @@ def test_applicable_expands_all_and_names_the_kinds_a_regime_fits():
 
 # ------------------------------------------------------------------ Suite 2 metrics
 def test_a_trial_with_the_demo_actions_succeeds_and_idle_actions_do_not():
+    from egr_ms.envs.task_base import SegmentedTask
     from egr_ms.eval.policies import ENV_IMAGE_SIZES
     from egr_ms.eval.rollout import TrialEnv, TrialSpec
 
@@ -143,10 +144,11 @@ def test_a_trial_with_the_demo_actions_succeeds_and_idle_actions_do_not():
                     *_, info = env.step(acts[k: k + 8])
                     result, k = info.get("result"), k + 8
                 r = json.loads(result)
+                near = SegmentedTask.NAV_POS_TOL if seg.skill == "NAV" else 0.05  # to the work place / the button
                 if demo:  # the demonstration finishes the segment exactly where it did when it was recorded
-                    assert r["success"] and r["steps"] == seg.length and r["dist"] < 0.05
+                    assert r["success"] and r["steps"] == seg.length and r["dist"] < near
                 else:
-                    assert not r["success"] and r["steps"] == seg.budget and r["dist"] > 0.05
+                    assert not r["success"] and r["steps"] == seg.budget and r["dist"] > near
                 if seg.skill == "NAV":
                     assert r["ec"] is None and r["dist_to"] == "work_place"
                 else:
@@ -314,3 +316,22 @@ def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path
     # all 4 segments rise, but 4 pairs cannot reach p < 0.05 one-sided (the smallest p is 1/16): not claimed
     assert "**does not hold** (0 of 1 cells). MAN/NoUseless: Suite 1 +60.0% (p = 0.062), Suite 2 not run." in md
     assert "2. *EGR raises corrupted-input success" in md and "**not measurable**. no EGR records" in md
+
+
+def test_report_gives_man_approach_and_in_contact_segments_their_own_rows(tmp_path):
+    """Records carrying the benchmark's phase add "MAN approach" and "MAN in contact" rows beside the MAN row,
+    each over its own segments; records without a phase (older runs) only fill the MAN row."""
+    recs = [dict(suite=2, ckpt_id="id_v", ckpt="v.pt", method="vanilla", segment=f"man{i}", kind="MAN",
+                 phase="approach" if i < 3 else "in_contact", regime="Clean", trial=k, success=i >= 3 or k == 0,
+                 ec=True, dist=0.05) for i in range(5) for k in range(2)]
+    (tmp_path / "v").mkdir()
+    (tmp_path / "v" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    row = {tuple(r[:2]): r for r in _md_rows(report.render([tmp_path / "v"], tmp_path / "rep")["md"].read_text())}
+    assert row["MAN / Clean", "vanilla"][2] == "5" and row["MAN / Clean", "vanilla"][4] == "7/10"
+    assert row["MAN approach / Clean", "vanilla"][2] == "3" and row["MAN approach / Clean", "vanilla"][4] == "3/6"
+    assert row["MAN in contact / Clean", "vanilla"][4] == "4/4"
+    for r in recs:
+        del r["phase"]
+    (tmp_path / "v" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    rows = {tuple(r[:2]) for r in _md_rows(report.render([tmp_path / "v"], tmp_path / "rep2")["md"].read_text())}
+    assert ("MAN / Clean", "vanilla") in rows and not any(c.startswith("MAN approach") for c, _ in rows)

@@ -40,7 +40,8 @@ class ZeroRunner:
 def _segment(length: int, stored: int, dims=(0, 1)):
     """A segment whose stored actions run ``stored - length`` steps past its end; action t is t + 1 in every dim."""
     actions = np.repeat(np.arange(1.0, stored + 1)[:, None], 12, axis=1)
-    return SimpleNamespace(id="seg", task="T", name="press", kind="MAN", skill="MAN", length=length, actions=actions,
+    return SimpleNamespace(id="seg", task="T", name="press", kind="MAN", phase="approach", skill="MAN", length=length,
+                           actions=actions,
                            relevant_dims=list(dims), regimes={"Clean": []})
 
 
@@ -154,7 +155,7 @@ def test_training_demos_load_without_the_simulator(tmp_path):
 # ------------------------------------------------------------------ the CLI end to end
 @pytest.fixture(scope="module")
 def press_bench(tmp_path_factory):
-    """A benchmark folder holding one press segment (13 frames, 16 stored actions) of the shipped benchmark."""
+    """A benchmark folder holding one press segment of the shipped benchmark."""
     from egr_ms.demos.benchmark import PACKAGE_DIR
 
     out = tmp_path_factory.mktemp("bench")
@@ -181,13 +182,14 @@ def test_cli_writes_mse_const_from_train_data_or_null(press_bench, tmp_path, cap
         summary = cli.main(["--ckpt", f"bare={bare}", "--ckpt", f"own={trained}", *base, "--out", str(tmp_path / "a")])
     assert summary["suite1_written"] == 2
     recs = {r["method"]: r for r in read_jsonl(tmp_path / "a" / "suite1.jsonl")}
-    # hand computation straight from the stored actions: frame t scores steps t + h < 13 on the MAN dims
+    # hand computation straight from the stored actions: frame t scores steps t + h < length on the MAN dims
     a = seg.actions
     per_frame = [np.mean([(0.5 - a[t + h, d]) ** 2 for h in range(8) if t + h < seg.length for d in seg.relevant_dims])
                  for t in range(seg.length)]
     assert recs["own"]["mse_const"] == pytest.approx(float(np.mean(per_frame)), rel=1e-5)
     assert recs["bare"]["mse_const"] is None and "no constant baseline" in caplog.text
-    assert recs["own"]["scored_steps"] == recs["bare"]["scored_steps"] == 6 * 8 + 7 + 6 + 5 + 4 + 3 + 2 + 1
+    in_segment = sum(min(8, seg.length - t) for t in range(seg.length))  # chunk 8, masked at the segment's end
+    assert recs["own"]["scored_steps"] == recs["bare"]["scored_steps"] == in_segment
     assert recs["own"]["mse_full"] == recs["bare"]["mse_full"] > 0  # same weights, same noise
     # --train-data overrides the checkpoints' own (an explicit folder without episodes is an error that names it)
     empty = tmp_path / "empty"

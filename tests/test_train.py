@@ -141,3 +141,38 @@ def test_learning_curve_snapshots_and_the_action_span_floor(demos, tmp_path):
     runner = PolicyRunner.load(tmp_path / "run" / "policy_step4.pt")
     norm = runner.action_norm
     assert ((norm.q99 - norm.q01) >= 1.0 - 1e-6).all()
+
+
+def test_balanced_sampling_gives_each_segment_type_its_share():
+    """balance 1 draws each segment type equally often whatever its frame count; 0 keeps the uniform draw (the
+    same indices as before the option existed); a draw depends only on (seed, step)."""
+    import numpy as np
+
+    groups = np.array([0] * 90 + [1] * 9 + [2] * 1)
+    assert trainer.balanced_weights(groups, 0.0) is None
+    w = trainer.balanced_weights(groups, 1.0)
+    assert torch.allclose(torch.stack([w[torch.from_numpy(groups == g)].sum() for g in range(3)]),
+                          torch.full((3,), 1 / 3))
+    half = trainer.balanced_weights(groups, 0.5)
+    assert half[0] < half[90] < half[99]  # rarer types weigh more per frame, but less than fully balanced
+    draws = torch.tensor([i for b in trainer.StepBatches(100, 300, seed=0, start=0, steps=20, weights=w) for i in b])
+    share = torch.bincount(torch.from_numpy(groups)[draws], minlength=3) / len(draws)
+    assert torch.allclose(share, torch.full((3,), 1 / 3), atol=0.03)
+    uniform = list(trainer.StepBatches(100, 8, seed=3, start=5, steps=6))
+    assert uniform == [torch.randint(100, (8,), generator=torch.Generator().manual_seed(3 * 1_000_003 + 5)).tolist()]
+    again = list(trainer.StepBatches(100, 8, seed=3, start=0, steps=6, weights=w))
+    assert again[5] == list(trainer.StepBatches(100, 8, seed=3, start=5, steps=6, weights=w))[0]
+    with pytest.raises(ValueError, match="weights must have shape"):
+        trainer.StepBatches(10, 4, seed=0, start=0, steps=1, weights=w)
+    with pytest.raises(ValueError, match="balance must be in"):
+        tiny(balance=1.5)
+
+
+def test_balanced_training_run_draws_by_segment_type(demos, tmp_path):
+    from egr_ms.demos.dataset import DemoDataset
+
+    types = DemoDataset(demos).segment_types()
+    assert len(set(types.tolist())) == 2  # PushBlock: drive_to_table, push
+    summary = trainer.train(tiny(balance=1.0), demos, tmp_path / "run", progress=False)
+    assert summary["steps"] == 6
+    assert load_checkpoint(tmp_path / "run" / "policy.pt")["train_config"]["balance"] == 1.0

@@ -22,7 +22,7 @@ import numpy as np
 from egr_ms import layout
 
 SCHEMA = "egr-ms-benchmark"
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: each segment's phase
 PACKAGE_DIR = Path(__file__).resolve().parent.parent / "benchmark"
 CHUNK_MAX = 32  # actions kept past a segment's end: enough for the paper's action horizon
 TOUCH_TASKS = ("EGR-BoardCrack-v0", "EGR-RodCode-v0")  # the vision-tactile platform's counterparts
@@ -51,6 +51,7 @@ class BenchmarkSegment:
     useless: list[str]
     mean_evidence: dict[str, float]
     regimes: dict[str, list[str]]  # regime -> the sensors it corrupts
+    phase: str | None  # MAN kind: "approach" or "in_contact" (Segment.starts_in_contact); None otherwise
     snapshots_path: str = field(default="", repr=False)
 
     def _group(self, f: h5py.File) -> h5py.Group:
@@ -127,7 +128,7 @@ def build(data: Path, out: Path) -> dict:
                     useful=[m for m, u in zip(layout.SENSORS, useless, strict=True) if not u],
                     useless=[m for m, u in zip(layout.SENSORS, useless, strict=True) if u],
                     mean_evidence={m: round(float(e), 4) for m, e in zip(layout.SENSORS, mean_e, strict=True)},
-                    regimes=curate.regime_sensors(kind, useless, mean_e))
+                    regimes=curate.regime_sensors(kind, useless, mean_e), phase=segment_phase(kind, s))
                 segments.append(seg)
                 states[seg.id] = (tj.read_tree(g["env_states"], s["start"]),
                                   actions[s["start"]: min(len(actions), s["end"] + CHUNK_MAX - 1)])
@@ -150,6 +151,19 @@ def build(data: Path, out: Path) -> dict:
     for s in segments:
         s.snapshots_path = str(out / "snapshots.h5")
     return dict(segments=segments, funnel=counts, vision_tasks=len(vision_tasks), episodes=len(episodes))
+
+
+def segment_phase(kind: str, segment: dict) -> str | None:
+    """A MAN-kind segment's phase from its annotation: "in_contact" when it starts holding or pressing its object,
+    "approach" otherwise; None for the other kinds."""
+    from egr_ms.demos.trajectory import TrajectoryError
+
+    if kind != "MAN":
+        return None
+    if "starts_in_contact" not in segment:
+        raise TrajectoryError(f"segment {segment['name']!r} has no starts_in_contact annotation: the episode was "
+                                 "collected before it existed; recollect the evaluation episodes")
+    return "in_contact" if segment["starts_in_contact"] else "approach"
 
 
 def _read_benchmark(path: str | os.PathLike | None) -> tuple[Path, dict]:

@@ -104,12 +104,16 @@ class EpisodeRecorder:
     def __init__(self, env):
         self.env, self.obs, self.states, self.info, self.steps = env, [], [], [], []
 
-    def frame(self, obs: dict, info: dict) -> None:
+    def frame(self, obs: dict, info: dict, settling: bool = False) -> None:
+        """Record a frame; ``settling`` frames come after the task's success and count to its last segment."""
         sensor_data = {s: {k: v for k, v in d.items() if k in tj.IMAGE_KEYS} for s, d in obs["sensor_data"].items()}
         self.obs.append(_numpy_tree(dict(agent=obs["agent"], extra=obs["extra"], sensor_data=sensor_data)))
         self.states.append(_numpy_tree(self.env.get_state_dict()))
-        self.info.append({k: info[k][0].cpu().numpy() for k in FRAME_INFO} | {"contact": info["tactile_contact"][0]
-                                                                              .cpu().numpy()})
+        row = {k: info[k][0].cpu().numpy() for k in FRAME_INFO} | {"contact": info["tactile_contact"][0].cpu().numpy()}
+        self.info.append(row)
+        if settling:  # this frame and the success frame before it belong to the last segment
+            for f in self.info[-2:]:
+                f["segment"] = np.minimum(f["segment"], len(self.env.SEGMENTS) - 1)
 
     def step(self, action: torch.Tensor, reward, terminated, truncated, info: dict,
              label: torch.Tensor | None = None) -> None:
@@ -136,8 +140,15 @@ class EpisodeRecorder:
                             interaction_ids=[int(i) for i in env._inter_ids[k, 0] if i >= 0],
                             focal=list(s.focal), interaction=list(s.interaction),
                             arm=ARMS[arm] if arm >= 0 else None, relevant_dims=s.relevant_dims, touch=s.touch,
-                            budget=s.budget))
+                            budget=s.budget, starts_in_contact=s.starts_in_contact))
         return out
+
+
+def settle_steps(task_id: str) -> int:
+    """Frames a demo of ``task_id`` records after its success (the task class's ``SETTLE_STEPS``)."""
+    from mani_skill.utils.registration import REGISTERED_ENVS
+
+    return REGISTERED_ENVS[task_id].cls.SETTLE_STEPS
 
 
 def env_info(task_id: str) -> dict:
@@ -165,16 +176,26 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNo
     rec.frame(obs, info)
     perturb = NoiseInjector(noise, u, seed) if noise.active else None
     horizon = env_info(task_id)["max_episode_steps"]
-    while len(rec.steps) < horizon and not bool(info["success"][0]):
+
+    def expert_step(settling: bool = False) -> dict:
         label = expert.act()
         action = perturb(label) if perturb else label
         obs, reward, terminated, truncated, info = u.step(action)
         rec.step(action, reward, terminated, truncated, info, label=label if perturb else None)
-        rec.frame(obs, info)
+        rec.frame(obs, info, settling)
+        return info
+
+    while len(rec.steps) < horizon and not bool(info["success"][0]):
+        info = expert_step()
     success = bool(info["success"][0])
+    settle = settle_steps(task_id) if success else 0
+    for _ in range(settle):  # the expert holds on, so the demo shows the stop it ended with (SETTLE_STEPS)
+        expert_step(settling=True)
     if success:
         meta = dict(control_mode=CONTROL_MODE, elapsed_steps=len(rec.steps), success=True,
                     instruction=u.instructions[0], segments=rec.segments())
+        if settle:
+            meta["settle_steps"] = settle
         if perturb:
             meta["action_noise"] = asdict(noise)
         tj.write_episode(task_dir, seed, rec.arrays(), meta, env_info(task_id))
@@ -224,6 +245,10 @@ class TaskProgress:
             if meta["env_info"]["env_id"] != task_id:
                 raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json is an episode of "
                                          f"{meta['env_info']['env_id']}, not {task_id}")
+            settle, want = meta["episodes"][0].get("settle_steps", 0), settle_steps(task_id)
+            if settle != want:
+                raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json holds {settle} settle frames after success, "
+                                         f"{task_id} now records {want} (SETTLE_STEPS): collect into another --out")
             had = meta["episodes"][0].get("action_noise")
             if had != (asdict(noise) if noise.active else None):
                 raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json was collected with action noise {had}, this "

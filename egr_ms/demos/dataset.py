@@ -181,6 +181,12 @@ class DemoDataset(torch.utils.data.Dataset):
                     gate=torch.tensor(bool(ep.gate[t])), skill=SKILL_INDEX[ep.segments[seg]["skill"]],
                     segment=seg, instruction=ep.instruction, task=ep.task, seed=ep.seed, frame=t)
 
+    def segment_types(self) -> np.ndarray:
+        """(N,) an id of each sample's segment type, (task, segment name): the groups of balanced sampling."""
+        names = [[f"{ep.task}/{s['name']}" for s in ep.segments] for ep in self.episodes]
+        kinds = {k: j for j, k in enumerate(sorted({k for row in names for k in row}))}
+        return np.array([kinds[names[i][int(self.episodes[i].segment[t])]] for i, t in self.index], dtype=np.int64)
+
     def all_actions(self) -> np.ndarray:
         """(N, 12) every action of the dataset (for fitting normalisation)."""
         return np.concatenate([ep.actions for ep in self.episodes])

@@ -45,6 +45,9 @@ class Segment:
     arm: str | None = None  # "left", "right", "episode" (the episode's active arm) or None (NAV)
     touch: str = "sparse"  # tactile evidence: "sparse" (contact with a task object) or "rich" (phi_task)
     budget: int = 120  # horizon budget in control steps for a rollout of this segment
+    # MAN: the arm already holds or presses the focal object when the segment starts (place, release, retrieve),
+    # unlike an approach (pick, press, push, grasp); the report gives the two their own rows
+    starts_in_contact: bool = False
 
     def __post_init__(self):
         if self.skill not in SKILLS:
@@ -53,6 +56,8 @@ class Segment:
             raise ValueError(f"segment {self.name!r}: unknown touch regime {self.touch!r}; choose sparse, rich")
         if self.skill == "MAN" and self.arm is None:
             raise ValueError(f"MAN segment {self.name!r} needs an arm")
+        if self.starts_in_contact and self.skill != "MAN":
+            raise ValueError(f"segment {self.name!r}: only a MAN segment can start in contact")
 
     @property
     def relevant_dims(self) -> list[int]:
@@ -63,6 +68,15 @@ class SegmentedTask(BimanualEnv):
     SEGMENTS: tuple[Segment, ...] = ()
     INSTRUCTION: str = ""  # format string over the episode's ``instruction_slots``
     COLOR_SLOTS: dict[str, str] = {}  # instruction field -> task variable with a palette index (``draw_colors``)
+    # frames a demonstration keeps recording after the task succeeds, its expert holding still (labelled as the
+    # last segment); a task whose last segment ends in a stop sets it, so that demos show the stop
+    SETTLE_STEPS: int = 0
+    # A NAV segment succeeds with the base this near its work place: where the next MAN segment can be done. With
+    # the base put anywhere inside 8 cm and 0.15 rad, the MAN experts succeed in 99% of 120 trials (>= 95% on each
+    # task), 94% on the boundary (results/diagnosis/nav_tolerance.md); was 4 cm and 0.1 rad, which a 64-pixel
+    # policy reached in 8 of 56 Clean trials by distance alone
+    NAV_POS_TOL: float = 0.08
+    NAV_YAW_TOL: float = 0.15
     evidence_config = ev.DEFAULT
     # rich-contact segments' phi_task references: ((R, D) unit signatures, (H, W, 3) background image)
     tactile_references: tuple[torch.Tensor, torch.Tensor] | None = None
@@ -199,8 +213,12 @@ class SegmentedTask(BimanualEnv):
         goal = torch.stack(goals)[k, torch.arange(self.num_envs, device=self.device)]
         return torch.linalg.norm(self.agent.base_pose[:, :2] - goal[:, :2], dim=-1)
 
-    def base_near(self, goal: torch.Tensor, pos_tol: float = 0.04, yaw_tol: float = 0.1) -> torch.Tensor:
-        """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw)."""
+    def base_near(self, goal: torch.Tensor, pos_tol: float | None = None, yaw_tol: float | None = None
+                  ) -> torch.Tensor:
+        """(B,) bool: the base is within ``pos_tol`` m and ``yaw_tol`` rad of ``goal`` (B, 3: x, y, yaw); by
+        default the NAV tolerance (``NAV_POS_TOL``, ``NAV_YAW_TOL``)."""
+        pos_tol = self.NAV_POS_TOL if pos_tol is None else pos_tol
+        yaw_tol = self.NAV_YAW_TOL if yaw_tol is None else yaw_tol
         base = self.agent.base_pose
         dyaw = room.wrap_angle(base[:, 2] - goal[:, 2])
         return (torch.linalg.norm(base[:, :2] - goal[:, :2], dim=-1) < pos_tol) & (dyaw.abs() < yaw_tol)

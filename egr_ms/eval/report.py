@@ -38,6 +38,10 @@ from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, SUITE2_FILE, SUITE2_KEY
 log = logging.getLogger(__name__)
 
 KINDS = ("NAV", "MAN", "touch")
+# Panels: each kind, and MAN split by how its segments start (records' ``phase``, from the benchmark): approaches
+# (pick, press, push, grasp) and segments that start holding or pressing the object (place, release, retrieve)
+PHASES = {"MAN approach": ("MAN", "approach"), "MAN in contact": ("MAN", "in_contact")}
+GROUPS = ("NAV", "MAN", *PHASES, "touch")
 EGR = "egr"
 _LABELS = ("Panel", "Method", "Condition", "Comparison", "Metric")
 _ORDER = ("vanilla", "moddrop", "augment", "egr_uniform", EGR)  # baselines first, EGR last (bar_chart's "ours")
@@ -92,17 +96,25 @@ def _best(values: dict[str, float], lower: bool) -> set[str]:
     return best if len(best) < len(values) else set()
 
 
+def in_group(record: dict, group: str) -> bool:
+    """Whether a record belongs to panel group ``group``: a kind, or a phase of MAN (``PHASES``)."""
+    kind, phase = PHASES.get(group, (group, None))
+    return record["kind"] == kind and (phase is None or record.get("phase") == phase)
+
+
 def _panels(records: list[dict], skip_clean: bool) -> list[tuple[str, str]]:
-    have = {(r["kind"], r["regime"]) for r in records}
-    return [(k, g) for k in KINDS for g in REGIMES if (k, g) in have and g in KIND_REGIMES[k]
+    """(group, regime) of every panel the records fill, in table order; MAN's phases only where records say."""
+    have = {(g, r["regime"]) for r in records for g in GROUPS if in_group(r, g)}
+    return [(k, g) for k in GROUPS for g in REGIMES if (k, g) in have and g in KIND_REGIMES[PHASES.get(k, (k,))[0]]
             and not (skip_clean and g == "Clean")]
 
 
-def _by_segment(records: list[dict], kind: str, regime: str) -> tuple[list[str], dict[str, dict[str, list[dict]]]]:
-    """Methods of a panel and {method: {segment: [records]}} restricted to the segments every method has."""
+def _by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str], dict[str, dict[str, list[dict]]]]:
+    """Methods of a panel (a kind or a phase of MAN, ``GROUPS``) and {method: {segment: [records]}} restricted to
+    the segments every method has."""
     cell: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
     for r in records:
-        if r["kind"] == kind and r["regime"] == regime:
+        if r["regime"] == regime and in_group(r, group):
             cell[r["method"]][r["segment"]].append(r)
     methods = method_order(cell)
     common = sorted(set.intersection(*(set(cell[m]) for m in methods))) if methods else []
@@ -202,6 +214,7 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
         if not cell[methods[0]]:
             continue
         metrics = ("sr",) if kind == "NAV" else ("sr", "ec", "dist")
+        in_bars = kind in KINDS  # the charts show the kinds; the MAN phases are table rows
         key = {"sr": "success", "ec": "ec", "dist": "dist"}
         vals = {(m, k): _segment_values(cell[m], key[k]) for m in methods for k in metrics}
         texts, means = {}, {}
@@ -218,8 +231,9 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
             rows.append({"Condition": f"{kind} / {regime}", "Method": m, "n_seg": len(cell[m]), "SR %": cells["sr"],
                          "pooled": f"{s}/{n}", "Wilson 95% CI": tables.format_ci((100 * lo, 100 * hi), 1),
                          "EC %": cells.get("ec", "—"), "Dist (m)": cells.get("dist", "—")})
-        bars[kind]["regimes"].append(regime)
-        bars[kind]["cells"][regime] = {m: (means[m, "sr"], stats.mean_se(vals[m, "sr"])[1]) for m in methods}
+        if in_bars:
+            bars[kind]["regimes"].append(regime)
+            bars[kind]["cells"][regime] = {m: (means[m, "sr"], stats.mean_se(vals[m, "sr"])[1]) for m in methods}
         if EGR not in methods:
             continue
         for b in (m for m in methods if m != EGR):

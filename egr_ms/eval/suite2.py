@@ -201,7 +201,8 @@ def _run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, o
 def _record(pol: Policy, live: _Live, result: dict, stride: int, cfg: Suite2Config, out: Path) -> dict:
     seg = live.seg
     rec = dict(suite=2, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, segment=seg.id, task=seg.task,
-               kind=seg.kind, skill=seg.skill, regime=live.regime, trial=live.trial, seed=live.seed, stride=stride,
+               kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=live.regime, trial=live.trial, seed=live.seed,
+               stride=stride,
                corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m],
                operator=cfg.operator, **result)
     if cfg.record and live.frames:

@@ -49,6 +49,8 @@ def parse_config(argv: list[str] | None = None):
                         help="also keep out/policy_step<N>.pt every N steps (learning curves)")
     parser.add_argument("--flow-samples", type=int, default=None, help="(noise, time) draws per sample")
     parser.add_argument("--keypoints", type=int, default=None, help="spatial-softmax keypoints per image (0: off)")
+    parser.add_argument("--balance", type=float, default=None,
+                        help="sample segment types (task, segment) with weight n^-BALANCE: 0 uniform frames, 1 equal")
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads of this process (default: its share of the cores other runs leave free)")
     parser.add_argument("--resume", action="store_true", help="continue out/checkpoint.pt on the same schedule")
@@ -70,7 +72,8 @@ def parse_config(argv: list[str] | None = None):
     if args.grad_through_clean:
         egr = replace(egr, detach_clean=False)
     overrides = dict(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
-                     num_workers=args.num_workers, flow_samples=args.flow_samples)
+                     num_workers=args.num_workers, flow_samples=args.flow_samples,
+                     balance=args.balance)
     overrides = {k: v for k, v in overrides.items() if v is not None}
     if args.keypoints is not None:
         try:

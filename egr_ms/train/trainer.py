@@ -50,6 +50,11 @@ class TrainConfig:
     # A sparse dim, such as an arm's sideways command, spans 0.12 between q01 and q99: pi0.5's rule magnified its
     # rare large commands to 17 normalised units, and their squared errors swamped the flow loss (README, Policy)
     action_min_span: float = 1.0
+    # Frame sampling balanced over segment types, (task, segment name): a frame is drawn with weight n_g^-balance,
+    # n_g the frames of its type. 0 draws frames uniformly (as openpi and LeRobot do); 1 gives every segment type
+    # the same share. Why: NAV drives are 66% of the quick demos' frames and the MAN approaches (pick, press,
+    # push, grasp) 7%, so a uniform draw spends few steps where the policy is weakest (results/diagnosis)
+    balance: float = 0.0
     seed: int = 0
     num_workers: int = 8  # DataLoader workers per rank (paper: 8)
     # Decode every training frame once into memory (quick profile: ~19 k frames x 4 sensors, ~0.8 GB per rank)
@@ -67,6 +72,8 @@ class TrainConfig:
         for name in ("steps", "batch_size", "log_every", "ckpt_every", "flow_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if not 0.0 <= self.balance <= 1.0:
+            raise ValueError(f"balance must be in [0, 1], got {self.balance}")
         if not 0 <= self.warmup_steps < self.steps:
             raise ValueError(f"warmup_steps must be in [0, steps={self.steps}), got {self.warmup_steps}")
 
@@ -101,13 +108,32 @@ def learning_rate(cfg: TrainConfig, step: int) -> float:
 
 
 # ---------------------------------------------------------------------------------------------------- data
+def balanced_weights(groups: np.ndarray, balance: float) -> torch.Tensor | None:
+    """(N,) sampling weights n_g^-balance of samples with group ids ``groups`` (N,), summing to 1; None for
+    balance 0 (a uniform draw).
+
+    >>> balanced_weights(np.array([0, 0, 0, 1]), 1.0).tolist()
+    [0.1666666716337204, 0.1666666716337204, 0.1666666716337204, 0.5]
+    """
+    if balance == 0:
+        return None
+    _, inverse, counts = np.unique(groups, return_inverse=True, return_counts=True)
+    w = torch.from_numpy(counts[inverse].astype(np.float64) ** -balance)
+    return (w / w.sum()).float()
+
+
 class StepBatches(torch.utils.data.Sampler):
     """Index lists of steps ``start..steps-1``: step s draws ``batch`` indices with a generator seeded by (seed, s)
-    and this rank takes every world-th of them, so a batch depends only on the step (exact resume)."""
+    and this rank takes every world-th of them, so a batch depends only on the step (exact resume). With
+    ``weights`` (N,) the draw is weighted, with replacement; without, uniform."""
 
-    def __init__(self, n: int, batch: int, seed: int, start: int, steps: int, rank: int = 0, world: int = 1):
+    def __init__(self, n: int, batch: int, seed: int, start: int, steps: int, rank: int = 0, world: int = 1,
+                 weights: torch.Tensor | None = None):
+        if weights is not None and weights.shape != (n,):
+            raise ValueError(f"weights must have shape ({n},), got {tuple(weights.shape)}")
         self.n, self.batch, self.seed, self.start, self.steps, self.rank, self.world = \
             n, batch, seed, start, steps, rank, world
+        self.weights = weights
 
     def __len__(self) -> int:
         return self.steps - self.start
@@ -115,7 +141,9 @@ class StepBatches(torch.utils.data.Sampler):
     def __iter__(self):
         for s in range(self.start, self.steps):
             g = torch.Generator().manual_seed(self.seed * 1_000_003 + s)
-            yield torch.randint(self.n, (self.batch,), generator=g)[self.rank:: self.world].tolist()
+            idx = (torch.randint(self.n, (self.batch,), generator=g) if self.weights is None
+                   else torch.multinomial(self.weights, self.batch, replacement=True, generator=g))
+            yield idx[self.rank:: self.world].tolist()
 
 
 class Collate:
@@ -241,7 +269,8 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
               f"torch thread{'s' if claim.threads != 1 else ''} per rank ({claim.why}), {world} rank"
               f"{'s' if world != 1 else ''}, {cfg.num_workers} loader workers of 1 thread; {cache}", flush=True)
     loader = torch.utils.data.DataLoader(
-        dataset, batch_sampler=StepBatches(len(dataset), cfg.batch_size, cfg.seed, start, cfg.steps, rank, world),
+        dataset, batch_sampler=StepBatches(len(dataset), cfg.batch_size, cfg.seed, start, cfg.steps, rank, world,
+                                           balanced_weights(dataset.segment_types(), cfg.balance)),
         collate_fn=Collate(tokenizer, state_norm, action_norm, cfg.policy.max_lang_len),
         num_workers=cfg.num_workers, persistent_workers=False, worker_init_fn=one_thread_worker)
     meta = dict(policy_config=asdict(cfg.policy), train_config=asdict(cfg), tokenizer=tokenizer.to_dict(),

@@ -26,6 +26,18 @@ CLOSE_STEPS = 8  # control steps a gripper gets to close before the arm moves on
 RELEASE_STEPS = 10  # control steps a gripper gets to open before the arm moves on
 
 
+# The experts park more precisely than a NAV segment's success asks (SegmentedTask.NAV_POS_TOL, 8 cm): they drive
+# on into the next segment until this near, so its arm work starts where it was designed to (parking at 8 cm short
+# of the table, TidyBlock's expert failed 7 of 30 picks)
+PARK_POS_TOL = 0.04  # m
+PARK_YAW_TOL = 0.1  # rad
+
+
+def parked(env: SegmentedTask, k: int) -> torch.Tensor:
+    """(B,) bool: NAV segment k is done and the base is parked at its work place (``PARK_POS_TOL``)."""
+    return (env.segment > k) & env.base_near(env.nav_goal(k), PARK_POS_TOL, PARK_YAW_TOL)
+
+
 def drive_action(env: SegmentedTask, goal: torch.Tensor) -> torch.Tensor:
     """(B, 3) normalised base command toward ``goal`` (B, 3: x, y, yaw)."""
     base = env.agent.base_pose

@@ -64,9 +64,10 @@ class CrossRoomEnv(SegmentedTask):
     - side (left / right arm) uniform; door and drawer colours: two different ones of the training palette
 
     **Success Conditions:**
-    - drive_to_doorway: base within 4 cm and 0.1 rad of the point 1.2 m before the door frame's centre,
-      facing through it
-    - drive_to_cabinet: base within 4 cm and 0.1 rad of the work place, the active arm in front of the drawer
+    - drive_to_doorway: base within the NAV tolerance (8 cm, 0.15 rad) of the point 1.2 m before the door frame's
+      centre, facing through it
+    - drive_to_cabinet: base within the NAV tolerance (8 cm, 0.15 rad) of the work place, the active arm in front of
+      the drawer
     - push_drawer: the drawer is 3 cm or more further into the cabinet than at the start
     """
 

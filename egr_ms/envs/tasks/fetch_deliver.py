@@ -35,9 +35,10 @@ class FetchDeliverEnv(SegmentedTask):
       tray offset +-2 cm; cup and tray colours: two different ones of the training palette
 
     **Success Conditions:**
-    - drive_to_counter: base within 4 cm and 0.1 rad of the work place in front of the counter
+    - drive_to_counter: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the counter
     - pick: the active arm grasps the cup and it is 4 cm above the counter
-    - carry_to_table: base within 4 cm and 0.1 rad of the work place in front of the table, cup still grasped
+    - carry_to_table: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the table, cup
+      still grasped
     - place: the cup stands on the tray and neither gripper holds it
     """
 
@@ -45,7 +46,8 @@ class FetchDeliverEnv(SegmentedTask):
         Segment("drive_to_counter", "NAV", focal=("counter",), budget=100),
         Segment("pick", "MAN", focal=("cup",), arm="episode", budget=80),
         Segment("carry_to_table", "NAV", focal=("table",), budget=200),
-        Segment("place", "MAN", focal=("cup",), interaction=("tray",), arm="episode", budget=80),
+        Segment("place", "MAN", focal=("cup",), interaction=("tray",), arm="episode", budget=80,
+                starts_in_contact=True),
     )
     INSTRUCTION = "bring the {color} cup from the counter to the {tray} tray on the table with the {arm} hand"
     COLOR_SLOTS = {"color": "cup_color", "tray": "tray_color"}

@@ -34,7 +34,7 @@ class PressButtonEnv(SegmentedTask):
       training palette
 
     **Success Conditions:**
-    - drive_to_console: base within 4 cm and 0.1 rad of the work place in front of the console
+    - drive_to_console: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the console
     - press: the active arm touches the button (the right arm with its pad); ``pressed`` latches
     - release: the button was pressed and the active arm's pressing point is 5 cm or more from it
     """
@@ -42,7 +42,8 @@ class PressButtonEnv(SegmentedTask):
     SEGMENTS = (
         Segment("drive_to_console", "NAV", focal=("console",), budget=160),
         Segment("press", "MAN", focal=("button",), interaction=("console",), arm="episode", budget=80),
-        Segment("release", "MAN", focal=("button",), interaction=("console",), arm="episode", budget=40),
+        Segment("release", "MAN", focal=("button",), interaction=("console",), arm="episode", budget=40,
+                starts_in_contact=True),
     )
     INSTRUCTION = "press the {color} button with the {arm} hand"
     COLOR_SLOTS = {"color": "color"}

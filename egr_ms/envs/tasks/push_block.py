@@ -28,7 +28,7 @@ class PushBlockEnv(SegmentedTask):
       and target colours: two different training palette colours
 
     **Success Conditions:**
-    - drive_to_table: base within 4 cm and 0.1 rad of the work place in front of the table
+    - drive_to_table: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the table
     - push: the block's centre lies within 4 cm of the target's centre and the block is on the table top
     """
 

@@ -44,7 +44,7 @@ class ShelfReachEnv(SegmentedTask):
       ``can_depth`` fixes it), lateral offset +-2 cm, yaw +-0.2 rad; can colour from the training palette
 
     **Success Conditions:**
-    - drive_to_shelf: base within 4 cm and 0.1 rad of the work place in front of the shelf
+    - drive_to_shelf: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the shelf
     - grasp: the active arm grasps the can
     - retrieve: the can, still grasped, has come 8 cm out of the cell toward the robot
     """
@@ -52,7 +52,8 @@ class ShelfReachEnv(SegmentedTask):
     SEGMENTS = (
         Segment("drive_to_shelf", "NAV", focal=("shelf",), budget=160),
         Segment("grasp", "MAN", focal=("can",), interaction=("shelf",), arm="episode", budget=100),
-        Segment("retrieve", "MAN", focal=("can",), interaction=("shelf",), arm="episode", budget=60),
+        Segment("retrieve", "MAN", focal=("can",), interaction=("shelf",), arm="episode", budget=60,
+                starts_in_contact=True),
     )
     INSTRUCTION = "take the {color} can off the shelf with the {arm} hand"
     COLOR_SLOTS = {"color": "color"}

@@ -28,7 +28,7 @@ class TidyBlockEnv(SegmentedTask):
       bin offset +-2 cm; block colour from the training palette
 
     **Success Conditions:**
-    - drive_to_table: base within 4 cm and 0.1 rad of the work place in front of the table
+    - drive_to_table: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the table
     - pick: the active arm grasps the block and it is 4 cm above the table
     - place: the block rests inside the bin and neither gripper holds it
     """
@@ -36,7 +36,8 @@ class TidyBlockEnv(SegmentedTask):
     SEGMENTS = (
         Segment("drive_to_table", "NAV", focal=("table",), budget=160),
         Segment("pick", "MAN", focal=("block",), arm="episode", budget=100),
-        Segment("place", "MAN", focal=("block",), interaction=("bin",), arm="episode", budget=100),
+        Segment("place", "MAN", focal=("block",), interaction=("bin",), arm="episode", budget=100,
+                starts_in_contact=True),
     )
     INSTRUCTION = "put the {color} block in the bin with the {arm} hand"
     COLOR_SLOTS = {"color": "color"}

@@ -1,0 +1,105 @@
+"""Learning curves from Clean evaluations: success against training steps, demos per task or data variant.
+
+Usage:
+    python scripts/learning_curves.py --out results/diagnosis/curves \\
+        --curve "training steps" 1250=runs/diag/eval_s1250 2500=runs/diag/eval_s2500 \\
+        --curve "demos per task" 10=runs/diag/eval_d10 20=runs/diag/eval_d20 \\
+        --curve "recovery data" plain=runs/diag/eval_a dart=runs/diag/eval_b
+
+Each point is one evaluation folder (``python -m egr_ms.eval --regime Clean``): its Suite 2 Clean records, pooled
+over segments and trials. Numeric x values draw lines, others bars. Writes ``OUT/<curve>.png`` (NAV, MAN approach,
+MAN in contact and touch success with Wilson 95% intervals; NAV median closest distance) and ``OUT/curves.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+
+from egr_ms.eval import stats, tables
+from egr_ms.eval.report import in_group
+from egr_ms.eval.results import SUITE2_FILE, read_jsonl
+
+GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
+
+
+def point(folder: Path) -> dict:
+    """Pooled Clean success per group (successes, trials) and the NAV median closest distance of one folder."""
+    recs = [r for r in read_jsonl(folder / SUITE2_FILE) if r["regime"] == "Clean"]
+    if not recs:
+        raise SystemExit(f"error: {folder / SUITE2_FILE} has no Clean records")
+    out = {}
+    for g in GROUPS:
+        rs = [r for r in recs if in_group(r, g)]
+        out[g] = (sum(bool(r["success"]) for r in rs), len(rs))
+    out["nav_dist"] = float(np.median([r["dist"] for r in recs if r["kind"] == "NAV"]))
+    return out
+
+
+def plot(name: str, xs: list[str], points: list[dict], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    numeric = all(x.replace(".", "", 1).isdigit() for x in xs)
+    pos = [float(x) for x in xs] if numeric else list(range(len(xs)))
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    for k, g in enumerate(GROUPS):
+        rates, lo, hi = [], [], []
+        for p in points:
+            s, n = p[g]
+            w = stats.wilson_interval(s, n) if n else (np.nan, np.nan)
+            rates.append(100 * s / n if n else np.nan)
+            lo.append(100 * w[0])
+            hi.append(100 * w[1])
+        err = [np.subtract(rates, lo), np.subtract(hi, rates)]
+        if numeric:
+            axes[0].errorbar(pos, rates, yerr=err, marker="o", capsize=3, label=g)
+        else:
+            width = 0.8 / len(GROUPS)
+            axes[0].bar(np.array(pos) + (k - 1.5) * width, rates, width, yerr=err, capsize=2, label=g)
+    axes[0].set_ylabel("Clean success (%)")
+    axes[0].set_ylim(0, 100)
+    axes[0].legend(fontsize=8)
+    axes[1].plot(pos, [p["nav_dist"] for p in points], marker="o") if numeric else \
+        axes[1].bar(pos, [p["nav_dist"] for p in points])
+    axes[1].set_ylabel("NAV median closest distance (m)")
+    for ax in axes:
+        ax.set_xlabel(name)
+        if not numeric:
+            ax.set_xticks(pos, xs)
+        elif len(pos) > 1:
+            ax.set_xticks(pos, xs)
+    fig.suptitle(f"vanilla, quick profile, Clean: {name}")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--curve", nargs="+", action="append", required=True, metavar=("NAME", "X=DIR"))
+    p.add_argument("--out", required=True)
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    header = ["curve", "x", *[f"{g} SR" for g in GROUPS], "NAV closest (m)", "records"]
+    rows = []
+    for name, *specs in args.curve:
+        if not specs or any("=" not in s for s in specs):
+            p.error(f"--curve {name!r}: give points as X=DIR")
+        xs, folders = zip(*(s.split("=", 1) for s in specs), strict=True)
+        points = [point(Path(f)) for f in folders]
+        plot(name, list(xs), points, out / f"{name.replace(' ', '_')}.png")
+        for x, f, pt in zip(xs, folders, points, strict=True):
+            rows.append({"curve": name, "x": x, **{f"{g} SR": tables.format_fraction(*pt[g]) for g in GROUPS},
+                         "NAV closest (m)": f"{pt['nav_dist']:.2f}", "records": f})
+    tables.write_atomic(out / "curves.md", tables.markdown_table(header, rows) + "\n")
+    print(tables.markdown_table(header, rows))
+
+
+if __name__ == "__main__":
+    main()
