@@ -365,7 +365,8 @@ def test_touch_demos_show_the_stop_they_end_with(tmp_path, monkeypatch):
     assert meta["settle_steps"] == settle
     ep = load_episode(task, 0, tmp_path / task / "traj_0.json")
     slide = ep.segments[-1]
-    assert slide["end"] == ep.steps + 1 and (ep.segment[slide["start"]:] == len(ep.segments) - 1).all()
+    assert slide["end"] == ep.steps and (ep.segment[slide["start"]: -1] == len(ep.segments) - 1).all()
+    assert ep.segment[-1] == len(ep.segments)  # the final frame is past the last segment, as without settling
     with h5py.File(tmp_path / task / "traj_0.h5") as f:
         success = f["traj_0/success"][:]
     assert success[-settle:].all() and not success[: -settle - 1].any()  # the first success, then the hold
@@ -374,6 +375,10 @@ def test_touch_demos_show_the_stop_they_end_with(tmp_path, monkeypatch):
     assert slide_speed > 0.03 and (np.abs(held) < 0.2 * slide_speed).all()
     assert (ep.evidence[-settle:, layout.SENSORS.index(layout.TACTILE)] > 0.9).all()  # the pad is on the code
     DemoDataset(tmp_path)[len(DemoDataset(tmp_path)) - 1]  # every frame's segment is one of the episode's
+    from egr_ms.eval import baselines
+
+    (read,) = baselines.load_segment_actions(tmp_path)  # Suite 1's constant baseline reads it
+    assert read.task == task
     monkeypatch.setattr(SlideToFeatureTask, "SETTLE_STEPS", 0)
     with pytest.raises(tj.TrajectoryError, match="settle frames"):
         col.collect([task], episodes=2, seed=0, out=tmp_path, progress=False)

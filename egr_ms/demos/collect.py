@@ -111,9 +111,9 @@ class EpisodeRecorder:
         self.states.append(_numpy_tree(self.env.get_state_dict()))
         row = {k: info[k][0].cpu().numpy() for k in FRAME_INFO} | {"contact": info["tactile_contact"][0].cpu().numpy()}
         self.info.append(row)
-        if settling:  # this frame and the success frame before it belong to the last segment
-            for f in self.info[-2:]:
-                f["segment"] = np.minimum(f["segment"], len(self.env.SEGMENTS) - 1)
+        if settling:  # the frame before this one has an action now: it belongs to the last segment (the episode's
+            # final frame stays past it, where the task is done)
+            self.info[-2]["segment"] = np.minimum(self.info[-2]["segment"], len(self.env.SEGMENTS) - 1)
 
     def step(self, action: torch.Tensor, reward, terminated, truncated, info: dict,
              label: torch.Tensor | None = None) -> None:
