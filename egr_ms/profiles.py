@@ -65,9 +65,12 @@ class Profile:
 # parameter policy, a 16-step chunk (half the paper's 32: half the action tokens), batch 32 (paper 288), one
 # loader worker per run so two runs can share the 2 cores. lr 1e-3 for random initial weights: on the quick
 # demos, vanilla at 4,000 steps reached L_flow 0.171 with 1e-3 against 0.207 with 3e-4, and 3/24 clean
-# rollouts against 1/24 (results/README.md, "Choosing the quick profile").
+# rollouts against 1/24 (results/README.md, "Choosing the quick profile"). balance 1 (each segment type drawn
+# equally often; the paper and openpi draw frames uniformly): in 2,500 steps a uniform draw gives the MAN approaches
+# 7% of the batches; balanced, vanilla beat the constant chunk on 18 of 38 MAN segments against 5, in-contact MAN
+# success 62.5% against 46.9%, but NAV success 5% against 15% (one seed each; results/diagnosis, section 8)
 CPU_TRAIN = TrainConfig(steps=2_500, batch_size=32, lr=1e-3, warmup_steps=100, num_workers=1, ckpt_every=250,
-                        policy=PolicyConfig(chunk=16))
+                        balance=1.0, policy=PolicyConfig(chunk=16))
 
 
 PROFILES: dict[str, Profile] = {

@@ -33,11 +33,6 @@ PARK_POS_TOL = 0.04  # m
 PARK_YAW_TOL = 0.1  # rad
 
 
-def parked(env: SegmentedTask, k: int) -> torch.Tensor:
-    """(B,) bool: NAV segment k is done and the base is parked at its work place (``PARK_POS_TOL``)."""
-    return (env.segment > k) & env.base_near(env.nav_goal(k), PARK_POS_TOL, PARK_YAW_TOL)
-
-
 def drive_action(env: SegmentedTask, goal: torch.Tensor) -> torch.Tensor:
     """(B, 3) normalised base command toward ``goal`` (B, 3: x, y, yaw)."""
     base = env.agent.base_pose
@@ -82,6 +77,11 @@ class Expert:
         """Move the envs in ``mask`` to their next phase and restart their phase timers."""
         self.phase = torch.where(mask, self.phase + 1, self.phase)
         self.timer = torch.where(mask, torch.zeros_like(self.timer), self.timer + 1)
+
+    def parked(self, k: int) -> torch.Tensor:
+        """(B,) bool: NAV segment k is done and the base is parked at its work place (``PARK_POS_TOL``)."""
+        env = self.env
+        return (env.segment > k) & env.base_near(env.nav_goal(k), PARK_POS_TOL, PARK_YAW_TOL)
 
     def new_action(self) -> torch.Tensor:
         """(B, 12) zero action with both grippers open (the experts' neutral command)."""

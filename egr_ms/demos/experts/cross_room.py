@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import Expert, arm_action, drive_action, parked, tcp_of
+from egr_ms.demos.experts.base import Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.tasks.cross_room import DRAWER_HALF, PUSH
 
 PUSH_DEPTH = PUSH + 0.03  # m the TCP aims past the drawer's start front: the segment's 3 cm plus slack
@@ -25,5 +25,5 @@ class CrossRoomExpert(Expert):
         driving = ph <= 1
         a[:, layout.BASE] = torch.where(driving[:, None], drive_action(env, goal), a[:, layout.BASE])
         self.set_arm(a, side, arm_action(env, side, target), layout.GRIPPER_CLOSED, mask=~driving)
-        self.advance(((ph == 0) & parked(env, 0)) | ((ph == 1) & parked(env, 1)))
+        self.advance(((ph == 0) & self.parked(0)) | ((ph == 1) & self.parked(1)))
         return a

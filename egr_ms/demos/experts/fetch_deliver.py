@@ -5,16 +5,7 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import (
-    CLOSE_STEPS,
-    REACHED,
-    RELEASE_STEPS,
-    Expert,
-    arm_action,
-    drive_action,
-    parked,
-    tcp_of,
-)
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, RELEASE_STEPS, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.room import TABLE_TOP
 from egr_ms.envs.tasks.fetch_deliver import CUP_HALF
 
@@ -47,10 +38,10 @@ class FetchDeliverExpert(Expert):
         self.set_arm(a, side, torch.zeros_like(target), grip, mask=still)
 
         near = torch.linalg.norm(tcp - target, dim=-1) < REACHED
-        self.advance(((ph == 0) & parked(env, 0))
+        self.advance(((ph == 0) & self.parked(0))
                      | (((ph == 1) | (ph == 2) | (ph == 6) | (ph == 7)) & near)
                      | ((ph == 3) & (self.timer >= CLOSE_STEPS))
                      | ((ph == 4) & near & (env.segment >= 2))
-                     | ((ph == 5) & parked(env, 2))
+                     | ((ph == 5) & self.parked(2))
                      | ((ph == 8) & (self.timer >= RELEASE_STEPS)))
         return a

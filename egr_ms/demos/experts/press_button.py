@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, Expert, arm_action, drive_action, parked, tcp_of
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.task_base import ARMS
 from egr_ms.envs.tasks.press_button import BUTTON_HALF, FINGERTIP
 
@@ -34,7 +34,7 @@ class PressButtonExpert(Expert):
         self.set_arm(a, side, torch.zeros_like(target), layout.GRIPPER_OPEN, mask=driving)
 
         near = torch.linalg.norm(point - goal, dim=-1) < REACHED
-        self.advance((driving & parked(env, 0))
+        self.advance((driving & self.parked(0))
                      | ((ph == 1) & near & (self.timer >= CLOSE_STEPS))
                      | ((ph == 2) & (env.segment >= 2)))
         return a

@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, Expert, arm_action, drive_action, parked, tcp_of
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.tasks.push_block import BLOCK_HALF
 
 ABOVE = 0.08  # approach height over the push start, so the hand comes down behind the block, not onto it
@@ -39,7 +39,7 @@ class PushBlockExpert(Expert):
         a[:, layout.TORSO] = torch.where(driving, 0.0, TORSO_DOWN)
 
         near = torch.linalg.norm(tcp_of(env, side) - target, dim=-1) < REACHED
-        self.advance((driving & parked(env, 0))
+        self.advance((driving & self.parked(0))
                      | ((ph == 1) & near & (self.timer >= CLOSE_STEPS + TORSO_EXTRA))
                      | ((ph == 2) & near))
         return a

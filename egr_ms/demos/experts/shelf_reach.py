@@ -5,7 +5,7 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import REACHED, Expert, arm_action, drive_action, parked, tcp_of
+from egr_ms.demos.experts.base import REACHED, Expert, arm_action, drive_action, tcp_of
 
 FRONT = 0.10  # pre-grasp: TCP this far in front of the can's centre, open fingers clear of the can
 PAST = 0.015  # grasp with the TCP this far past the can's centre, so the can sits on the fingers (task comment)
@@ -34,7 +34,7 @@ class ShelfReachExpert(Expert):
         self.set_arm(a, side, torch.zeros_like(target), layout.GRIPPER_OPEN, mask=driving)
 
         near = torch.linalg.norm(tcp_of(env, side) - target, dim=-1) < REACHED
-        self.advance((driving & parked(env, 0))
+        self.advance((driving & self.parked(0))
                      | ((ph == 1) & near & (self.timer >= TORSO_STEPS))
                      | ((ph == 2) & near)
                      | ((ph == 3) & (self.timer >= CLOSE_STEPS)))

@@ -5,16 +5,7 @@ from __future__ import annotations
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.experts.base import (
-    CLOSE_STEPS,
-    REACHED,
-    RELEASE_STEPS,
-    Expert,
-    arm_action,
-    drive_action,
-    parked,
-    tcp_of,
-)
+from egr_ms.demos.experts.base import CLOSE_STEPS, REACHED, RELEASE_STEPS, Expert, arm_action, drive_action, tcp_of
 from egr_ms.envs.tasks.tidy_block import TABLE_TOP
 
 ABOVE = 0.08  # approach height over the block (m)
@@ -42,7 +33,7 @@ class TidyBlockExpert(Expert):
         self.set_arm(a, side, torch.zeros_like(target), layout.GRIPPER_OPEN, mask=driving)
 
         near = torch.linalg.norm(tcp_of(env, side) - target, dim=-1) < REACHED
-        self.advance((driving & parked(env, 0))
+        self.advance((driving & self.parked(0))
                      | (((ph == 1) | (ph == 2) | (ph == 4) | (ph == 5)) & near)
                      | ((ph == 3) & (self.timer >= CLOSE_STEPS))
                      | ((ph == 6) & (self.timer >= RELEASE_STEPS)))
