@@ -335,3 +335,22 @@ def test_report_gives_man_approach_and_in_contact_segments_their_own_rows(tmp_pa
     (tmp_path / "v" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     rows = {tuple(r[:2]) for r in _md_rows(report.render([tmp_path / "v"], tmp_path / "rep2")["md"].read_text())}
     assert ("MAN / Clean", "vanilla") in rows and not any(c.startswith("MAN approach") for c, _ in rows)
+
+
+def test_bare_eval_finds_the_policies_train_wrote_by_default(ckpt, press_bench, tmp_path, monkeypatch, capsys):
+    """`python -m egr_ms.eval --regime ...` with no --ckpt and --out evaluates every
+    runs/<profile>/train/<method>/policy.pt (the train command's default folder) into runs/<profile>/eval; with no
+    such policy it says where it looked."""
+    import shutil
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        cli.main(["--regime", "Clean", "--quiet"])
+    assert e.value.code == 2 and "no trained policy under runs/quick/train/<method>/policy.pt" in \
+        capsys.readouterr().err
+    (tmp_path / "runs/quick/train/egr").mkdir(parents=True)
+    shutil.copy(ckpt, tmp_path / "runs/quick/train/egr/policy.pt")
+    summary = cli.main(["--regime", "Clean", "--suite", "1", "--benchmark", str(press_bench), "--quiet",
+                        "--no-report"])
+    assert summary["methods"] == ["egr"] and summary["out"] == "runs/quick/eval"
+    assert summary["suite1_written"] == 2 and (tmp_path / "runs/quick/eval/suite1.jsonl").exists()

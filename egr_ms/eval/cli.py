@@ -4,7 +4,8 @@ Usage:
     python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
         [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|RealDistractor|all] [--trials 20] \\
         [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
-        [--benchmark DIR] [--train-data DIR] [--record] --out runs/quick/eval
+        [--benchmark DIR] [--train-data DIR] [--record] [--out runs/quick/eval]
+    python -m egr_ms.eval --regime UsefulOnly   # every runs/quick/train/<method>/policy.pt -> runs/quick/eval
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
 ``--regime all`` evaluates each segment on its own regimes (NAV: Clean, SingleUseful; MAN: Clean, NoUseless,
@@ -82,11 +83,19 @@ def suite1_constants(policies: Sequence, tasks: Sequence[str], train_data: str |
     return out
 
 
+def default_checkpoints(profile: str) -> list[str]:
+    """The policies ``python -m egr_ms.train`` wrote with its default ``--out`` (runs/<profile>/train/<method>/),
+    in name order."""
+    return [str(p) for p in sorted(Path("runs", profile, "train").glob("*/policy.pt"))]
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", action="append", required=True, metavar="[NAME=]PATH",
-                   help="a checkpoint (policy.pt); repeat for several methods")
+    p.add_argument("--ckpt", action="append", default=None, metavar="[NAME=]PATH",
+                   help="a checkpoint (policy.pt); repeat for several methods (default: every "
+                        "runs/<profile>/train/<method>/policy.pt, where `python -m egr_ms.train` writes them)")
+    p.add_argument("--profile", default="quick", help="the run folder of the defaults: runs/<profile>/")
     p.add_argument("--suite", choices=["1", "2", "all"], default="all")
     p.add_argument("--regime", default=rg.ALL, help="a regime or 'all' (each segment's own regimes)")
     p.add_argument("--trials", type=int, default=20, help="Suite 2 rollouts per (segment, regime) (paper: 20)")
@@ -94,7 +103,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vector", choices=["auto", "sync", "async"], default="auto",
                    help="Suite 2 envs in this process (sync) or one worker process each (async; auto: n > 1)")
     p.add_argument("--stride", type=int, default=None, help="actions executed per policy call (default chunk / 2)")
-    p.add_argument("--out", required=True)
+    p.add_argument("--out", default=None, help="default runs/<profile>/eval")
     p.add_argument("--benchmark", default=None, help="benchmark folder (default: the package's)")
     p.add_argument("--train-data", default=None, metavar="DIR",
                    help="training demos for Suite 1's constant baseline (default: each checkpoint's own)")
@@ -127,6 +136,12 @@ def main(argv: list[str] | None = None) -> dict:
 
     parser = build_parser()
     args = parser.parse_args(argv)
+    if args.ckpt is None:
+        args.ckpt = default_checkpoints(args.profile)
+        if not args.ckpt:
+            parser.exit(2, f"error: no trained policy under runs/{args.profile}/train/<method>/policy.pt; train one "
+                           "with `python -m egr_ms.train`, or pass --ckpt\n")
+    args.out = args.out or f"runs/{args.profile}/eval"
     kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip())
     bad = [k for k in kinds if k not in KINDS]
     if bad or not kinds:
