@@ -64,15 +64,15 @@ def plot(name: str, xs: list[str], points: list[dict], path: Path) -> None:
     axes[0].set_ylabel("Clean success (%)")
     axes[0].set_ylim(0, 100)
     axes[0].legend(fontsize=8)
-    axes[1].plot(pos, [p["nav_dist"] for p in points], marker="o") if numeric else \
-        axes[1].bar(pos, [p["nav_dist"] for p in points])
+    dist = [p["nav_dist"] for p in points]
+    if numeric:
+        axes[1].plot(pos, dist, marker="o")
+    else:
+        axes[1].bar(pos, dist)
     axes[1].set_ylabel("NAV median closest distance (m)")
     for ax in axes:
         ax.set_xlabel(name)
-        if not numeric:
-            ax.set_xticks(pos, xs)
-        elif len(pos) > 1:
-            ax.set_xticks(pos, xs)
+        ax.set_xticks(pos, xs)
     fig.suptitle(f"vanilla, quick profile, Clean: {name}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)

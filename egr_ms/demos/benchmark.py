@@ -162,7 +162,7 @@ def segment_phase(kind: str, segment: dict) -> str | None:
         return None
     if "starts_in_contact" not in segment:
         raise TrajectoryError(f"segment {segment['name']!r} has no starts_in_contact annotation: the episode was "
-                                 "collected before it existed; recollect the evaluation episodes")
+                              "collected before it existed; recollect the evaluation episodes")
     return "in_contact" if segment["starts_in_contact"] else "approach"
 
 

@@ -102,10 +102,15 @@ def in_group(record: dict, group: str) -> bool:
     return record["kind"] == kind and (phase is None or record.get("phase") == phase)
 
 
+def group_kind(group: str) -> str:
+    """The segment kind of a panel group ("MAN" for its phases)."""
+    return PHASES.get(group, (group, None))[0]
+
+
 def _panels(records: list[dict], skip_clean: bool) -> list[tuple[str, str]]:
     """(group, regime) of every panel the records fill, in table order; MAN's phases only where records say."""
     have = {(g, r["regime"]) for r in records for g in GROUPS if in_group(r, g)}
-    return [(k, g) for k in GROUPS for g in REGIMES if (k, g) in have and g in KIND_REGIMES[PHASES.get(k, (k,))[0]]
+    return [(k, g) for k in GROUPS for g in REGIMES if (k, g) in have and g in KIND_REGIMES[group_kind(k)]
             and not (skip_clean and g == "Clean")]
 
 
