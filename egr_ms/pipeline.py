@@ -2,7 +2,7 @@
 
 Usage:
     python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force] [--stages a,b]
-                              [--results results/<profile>]
+                              [--results results/<profile>] [--quiet]
 
 Stages, in order:
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
@@ -16,18 +16,22 @@ Stages, in order:
 - ``eval``: Suite 1 and Suite 2 of each (``eval/<method>/suite1.jsonl``, ``suite2.jsonl``);
 - ``probe``: Suite 1 of each method under Gaussian blur, a corruption none trains with (``probe/<method>/``);
 - ``bench_train``: training-step and inference-time ratios of the methods (``bench_train.json``);
-- ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs) and the
-  headline beside the paper's numbers with a verdict on each claim (``report/study.md``);
+- ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs), the
+  headline beside the paper's numbers with a verdict on each claim (``report/study.md``), and the training curves
+  of every method (``report/training_curves.png``: L_flow, L_inv, L_suff and lr against the step);
 - ``publish``: copies the run's small files (tables, records, logs of numbers, plots; no demos, checkpoints or
   snapshots) to ``results/<profile>/`` (``--results``), the folder the repository commits, and removes what an
   earlier publish put there that the run no longer has (``published.txt``). It always runs.
-A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically.
+A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically. Progress: a line as
+each stage starts and ends, and a live tqdm line per stage loop or training / evaluation run (their subprocesses
+report through ``egr_ms.progress``); ``--quiet`` keeps only the start and end lines.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from collections.abc import Callable
 from dataclasses import asdict
@@ -96,29 +100,50 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
 
 def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
     """Run ``command(name) -> argv`` for every study method, ``profile.parallel_runs`` processes at a time (one
-    thread each), logging to ``out/<stage>/<name>/<stage>.log``; a method whose ``command`` is None is done."""
-    import os
+    thread each), logging to ``out/<stage>/<name>/<stage>.log``; a method whose ``command`` is None is done.
+
+    Each run reports its progress bar to ``out/<stage>/<name>/progress.json`` (``egr_ms.progress``), and this
+    process draws one live line per run from them; a line is also printed as each run starts and ends."""
     import subprocess
     import sys
     from concurrent.futures import ThreadPoolExecutor
 
     from egr_ms.profiles import STUDY_METHODS
+    from egr_ms.progress import ENV_VAR, follow
+
+    progress_files = {}
 
     def run(name: str) -> tuple[str, int]:
         argv = command(name)
         if argv is None:
             return name, 0
-        (out / stage / name).mkdir(parents=True, exist_ok=True)
-        with open(out / stage / name / f"{stage}.log", "a") as log:
-            env = dict(os.environ, OMP_NUM_THREADS="1")
-            return name, subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT,
-                                        env=env).returncode
+        folder = out / stage / name
+        folder.mkdir(parents=True, exist_ok=True)
+        progress_files[name] = folder / PROGRESS_FILE
+        progress_files[name].unlink(missing_ok=True)
+        tqdm_write(f"{stage} {name}: started (log {folder / f'{stage}.log'})")
+        t0 = time.perf_counter()
+        with open(folder / f"{stage}.log", "a") as log:
+            env = dict(os.environ, OMP_NUM_THREADS="1", **{ENV_VAR: str(progress_files[name])})
+            code = subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=env).returncode
+        tqdm_write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
+                   f"{(time.perf_counter() - t0) / 60:.1f} min")
+        return name, code
 
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
-        codes = dict(pool.map(run, STUDY_METHODS))
+        futures = [pool.submit(run, name) for name in STUDY_METHODS]
+        follow(progress_files, lambda: not all(f.done() for f in futures))
+        codes = dict(f.result() for f in futures)
     failed = [n for n, c in codes.items() if c != 0]
     if failed:
         raise RuntimeError(f"{stage} failed for {failed}; see {out / stage}/<method>/{stage}.log")
+
+
+def tqdm_write(line: str) -> None:
+    """Print ``line`` above any live progress lines."""
+    from tqdm import tqdm
+
+    tqdm.write(line)
 
 
 def stage_train(out: Path, profile: Profile) -> Path:
@@ -183,11 +208,16 @@ def stage_bench_train(out: Path, profile: Profile) -> Path:
 def stage_report(out: Path, profile: Profile) -> Path:
     from egr_ms.eval.report import render
     from egr_ms.eval.study import write_study
+    from egr_ms.eval.tables import training_curves
 
     results = [out / "eval" / m for m in _study_methods() if (out / "eval" / m).exists()]
     bench = out / "bench_train.json"
     ratio = json.loads(bench.read_text())["inference_egr_over_vanilla"] if bench.exists() else None
     write_study(results, out / "report", ratio)
+    curves = {m: out / "train" / m / "metrics.csv" for m in _study_methods()}
+    curves = {m: p for m, p in curves.items() if p.exists()}
+    if curves:
+        training_curves(out / "report" / "training_curves.png", curves)
     probe = [out / "probe" / m for m in _study_methods() if (out / "probe" / m).exists()]
     if probe:
         render(probe, out / "report" / "probe")
@@ -197,6 +227,7 @@ def stage_report(out: Path, profile: Profile) -> Path:
 PUBLISHED = {".json", ".jsonl", ".csv", ".md", ".tex", ".png", ".txt"}
 PUBLISH_MAX_BYTES = 2_000_000
 UNPUBLISHED = {"demos", "benchmark"}  # big, and rebuilt by the stages (the benchmark also ships in the package)
+PROGRESS_FILE = "progress.json"  # a run's live progress (_run_methods): not a result
 
 
 PUBLISH_MANIFEST = "published.txt"
@@ -216,7 +247,7 @@ def publish(out: Path, results: Path) -> list[Path]:
     copies = []
     for src in sorted(out.rglob("*")):
         rel = src.relative_to(out)
-        if (not src.is_file() or src.suffix not in PUBLISHED or rel.parts[0] in UNPUBLISHED
+        if (not src.is_file() or src.suffix not in PUBLISHED or rel.parts[0] in UNPUBLISHED or src.name == PROGRESS_FILE
                 or src.stat().st_size > PUBLISH_MAX_BYTES):
             continue
         dst = results / rel
@@ -268,7 +299,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all)")
     parser.add_argument("--results", default=None, help="where publish copies the small files "
                                                         "(default results/<profile>)")
+    parser.add_argument("--quiet", action="store_true",
+                        help="no progress bars (for logs): a line as each stage and run starts and ends")
     args = parser.parse_args(argv)
+    if args.quiet:  # tqdm reads its defaults from TQDM_* variables; the subprocesses inherit it
+        os.environ["TQDM_DISABLE"] = "1"
     try:
         profile = get_profile(args.profile)
         chosen = [check_choice("stage", n.strip(), STAGES) for n in args.stages.split(",")] if args.stages else None
@@ -291,8 +326,10 @@ def main(argv: list[str] | None = None) -> dict:
             summary[name] = ("skipped (done)", 0.0, targets[0] if len(targets) == 1 else out / name)
             continue
         t0 = time.perf_counter()
+        print(f"[{time.strftime('%H:%M:%S')}] stage {name} ({list(STAGES).index(name) + 1}/{len(STAGES)})", flush=True)
         path = run(out, profile)
         summary[name] = ("ran", time.perf_counter() - t0, path)
+        print(f"[{time.strftime('%H:%M:%S')}] stage {name} done in {summary[name][1] / 60:.1f} min", flush=True)
         times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
         # wall time of the run that finished the stage (a resumed stage counts its last run only)
         write_json(out / "stages.json", times | {name: round(summary[name][1], 1)})

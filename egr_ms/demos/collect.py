@@ -284,7 +284,7 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
     ``frames`` (of the kept episodes), ``new_frames`` and ``seconds`` (of the episodes run now); and
     ``_wall_seconds`` of the whole call.
     """
-    from tqdm import tqdm
+    from egr_ms.progress import progress_bar
 
     out = Path(out)
     max_attempts = 2 * episodes + 10  # a broken expert must not loop forever over seeds
@@ -296,7 +296,7 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
     t_start = time.perf_counter()
     try:
         total = sum(max(0, episodes - sum(1 for s in p.kept if s >= seed)) for p in progress_by_task.values())
-        bar = tqdm(total=total, desc="collect", unit="ep", disable=not progress)
+        bar = progress_bar(total=total, desc="collect", unit="ep", disable=not progress)
         while True:
             jobs = [(t, s, str(out), noise) for t, p in progress_by_task.items()
                     for s in p.next_seeds(seed, episodes, max_attempts)]

@@ -161,9 +161,9 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     (``baselines.train_constants`` of the training demos); None leaves ``mse_const`` null (with a warning).
     """
     import gymnasium as gym
-    from tqdm import tqdm
 
     import egr_ms.envs  # noqa: F401
+    from egr_ms.progress import progress_bar
 
     results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
     for pol in policies:
@@ -173,7 +173,7 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     warned = False
     pairs = sorted(pairs, key=lambda p: (p[0].task, p[0].id))
     env, env_task = None, None
-    bar = tqdm(total=len(pairs) * len(policies), desc="suite 1", unit="rec", disable=not progress)
+    bar = progress_bar(total=len(pairs) * len(policies), desc="suite 1", unit="rec", disable=not progress)
     try:
         for _, group in groupby(pairs, key=lambda p: p[0].id):
             group = list(group)

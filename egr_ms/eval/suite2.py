@@ -125,7 +125,7 @@ def write_video(path: Path, frames: Sequence[np.ndarray], fps: float) -> Path:
 def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], cfg: Suite2Config,
                out: str | Path, progress: bool = True) -> list[dict]:
     """Run every missing trial of ``pairs`` ((segment, regime)) for each policy; returns the records written now."""
-    from tqdm import tqdm
+    from egr_ms.progress import progress_bar
 
     out = Path(out)
     results = JsonlLog(out / SUITE2_FILE, SUITE2_KEY)
@@ -145,7 +145,7 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                     venv.close()
                 venv, venv_stride = make_trial_vector(cfg.num_envs, stride, ENV_IMAGE_SIZES, cfg.vector,
                                                       cfg.max_task_envs), stride
-            bar = tqdm(total=len(todo), desc=f"suite 2 {pol.name}", unit="trial", disable=not progress)
+            bar = progress_bar(total=len(todo), desc=f"suite 2 {pol.name}", unit="trial", disable=not progress)
             for rec in _run_policy(pol, todo, venv, stride, cfg, out):
                 results.append(rec)
                 written.append(rec)

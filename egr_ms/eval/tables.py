@@ -358,3 +358,51 @@ def bar_chart(
 
     fmt = Path(path).suffix.lstrip(".") or "png"
     return _replace_atomically(path, lambda tmp: fig.savefig(tmp, format=fmt))
+
+
+TRAINING_CURVES = ("L_flow", "L_inv", "L_suff", "lr")  # the metrics.csv columns training_curves draws
+
+
+def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
+    """A training run's ``metrics.csv`` as columns (float; blank cells NaN)."""
+    import csv
+
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        raise ValueError(f"{path} has no logged steps")
+    return {k: np.array([float(r[k]) if r[k] not in ("", None) else np.nan for r in rows]) for k in rows[0]}
+
+
+def training_curves(path: str | os.PathLike, runs: Mapping[str, str | os.PathLike], smooth: int = 10) -> Path:
+    """One panel per ``TRAINING_CURVES`` metric against the step, one line per run (name -> its metrics.csv).
+
+    Losses are drawn on a log scale as a running mean over ``smooth`` logged rows (the raw rows are one batch
+    each); a method without a metric (vanilla has no L_inv) draws nothing in that panel. Written atomically."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    if not runs:
+        raise ValueError("training_curves needs at least one run")
+    fig = Figure(figsize=(3.2 * len(TRAINING_CURVES), 3.0), dpi=120)
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(TRAINING_CURVES))
+    for i, (name, csv_path) in enumerate(runs.items()):
+        m = read_metrics(csv_path)
+        for ax, key in zip(axes, TRAINING_CURVES, strict=True):
+            y = m.get(key)
+            if y is None or not np.isfinite(y).any() or (key != "lr" and not np.nanmax(y) > 0):
+                continue
+            if key != "lr" and smooth > 1 and len(y) >= smooth:
+                y = np.convolve(np.nan_to_num(y), np.ones(smooth) / smooth, mode="valid")
+            ax.plot(m["step"][len(m["step"]) - len(y):], y, label=name, linewidth=1, color=f"C{i}")  # one per run
+    for ax, key in zip(axes, TRAINING_CURVES, strict=True):
+        ax.set_title(key)
+        ax.set_xlabel("step")
+        if key != "lr" and ax.lines:
+            ax.set_yscale("log")
+        ax.spines[["top", "right"]].set_visible(False)
+    axes[0].legend(fontsize=7, frameon=False)  # every run draws L_flow
+    fig.tight_layout()
+    fmt = Path(path).suffix.lstrip(".") or "png"
+    return _replace_atomically(path, lambda tmp: fig.savefig(tmp, format=fmt))

@@ -209,9 +209,8 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
 
 def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool, progress: bool,
            benchmark_dir: str | os.PathLike | None, claim: ThreadClaim, keep_every: int | None = None) -> dict:
-    from tqdm import tqdm
-
     from egr_ms.demos.dataset import DemoDataset
+    from egr_ms.progress import progress_bar
 
     rank, world = _dist()
     device = "cuda" if torch.cuda.is_available() else "cpu"
@@ -282,7 +281,7 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
         out.mkdir(parents=True, exist_ok=True)
         _truncate_log(log_path, start)
     rows, times, last = [], [], {}
-    bar = tqdm(total=cfg.steps, initial=start, desc=f"train {cfg.method}", disable=not progress or rank != 0)
+    bar = progress_bar(total=cfg.steps, initial=start, desc=f"train {cfg.method}", disable=not progress or rank != 0)
     step = start
     model.train()
     for step, batch in enumerate(loader, start=start):

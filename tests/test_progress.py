@@ -1,0 +1,80 @@
+"""Progress that a parent follows: the reporting bar, and the pipeline's one line per run."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from egr_ms import pipeline
+from egr_ms.profiles import PROFILES, STUDY_METHODS
+from egr_ms.progress import ENV_VAR, progress_bar, read_progress
+
+
+def test_bar_reports_its_count_even_when_silenced(tmp_path, monkeypatch):
+    path = tmp_path / "p.json"
+    monkeypatch.setenv(ENV_VAR, str(path))
+    bar = progress_bar(total=7, desc="train vanilla", disable=True, initial=2)
+    assert read_progress(path) == {"desc": "train vanilla", "n": 2, "total": 7}
+    for _ in range(5):
+        bar.update(1)
+    bar.close()
+    assert read_progress(path) == {"desc": "train vanilla", "n": 7, "total": 7}
+
+
+def test_bar_without_the_variable_writes_nothing(tmp_path, monkeypatch):
+    monkeypatch.delenv(ENV_VAR, raising=False)
+    monkeypatch.chdir(tmp_path)
+    bar = progress_bar(total=3, disable=True)
+    bar.update(3)
+    bar.close()
+    assert list(tmp_path.iterdir()) == []
+
+
+CHILD = ("from egr_ms.progress import progress_bar\n"
+         "import sys\n"
+         "b = progress_bar(total=4, desc='suite 1', disable=True)\n"
+         "b.update(4); b.close()\n"
+         "b = progress_bar(total=3, desc='suite 2 x', disable=True)\n"
+         "b.update(3); b.close()\n"
+         "sys.exit(int(sys.argv[1] == 'egr'))\n")
+
+
+def test_run_methods_follows_each_run_and_names_the_failed(tmp_path, capsys):
+    out = tmp_path / "run"
+    try:
+        pipeline._run_methods(out, PROFILES["smoke"], "eval", lambda name: ["-c", CHILD, name])
+    except RuntimeError as e:
+        assert "['egr']" in str(e)
+    else:
+        raise AssertionError("a failing run must fail the stage")
+    for name in STUDY_METHODS:  # each run's last bar, complete
+        state = json.loads((out / "eval" / name / pipeline.PROGRESS_FILE).read_text())
+        assert state == {"desc": "suite 2 x", "n": 3, "total": 3}
+    err = capsys.readouterr()
+    text = err.out + err.err
+    assert text.count(": started") == len(STUDY_METHODS)
+    assert "eval egr: FAILED (exit 1)" in text and "eval vanilla: done" in text
+
+
+def test_publish_leaves_progress_files_out(tmp_path):
+    out, results = tmp_path / "run", tmp_path / "results"
+    (out / "train" / "vanilla").mkdir(parents=True)
+    (out / "train" / "vanilla" / "metrics.csv").write_text("step\n1\n")
+    (out / "train" / "vanilla" / pipeline.PROGRESS_FILE).write_text("{}")
+    copies = pipeline.publish(out, results)
+    assert [c.name for c in copies] == ["metrics.csv"]
+
+
+def test_training_curves_draw_every_run_and_skip_missing_metrics(tmp_path):
+    from egr_ms.eval.tables import read_metrics, training_curves
+
+    header = "step,loss,L_flow,L_inv,L_suff,lr\n"
+    (tmp_path / "v.csv").write_text(header + "".join(f"{s},1,{1 / s},0.0,0.0,0.001\n" for s in range(10, 200, 10)))
+    (tmp_path / "e.csv").write_text(header + "".join(f"{s},1,{1 / s},0.01,0.02,0.001\n" for s in range(10, 200, 10)))
+    assert read_metrics(tmp_path / "v.csv")["L_flow"][0] == 0.1
+    png = training_curves(tmp_path / "c.png", {"vanilla": tmp_path / "v.csv", "egr": tmp_path / "e.csv"})
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    (tmp_path / "empty.csv").write_text(header)
+    with pytest.raises(ValueError, match="no logged steps"):
+        training_curves(tmp_path / "d.png", {"x": tmp_path / "empty.csv"})
