@@ -151,6 +151,36 @@ def test_wilcoxon_matches_scipy_and_direction():
     assert stats.METRIC_DIRECTION == {"delta": "less", "sr": "greater", "ec": "greater", "dist": "less"}
 
 
+def _brute_force_p(d: np.ndarray, alternative: str) -> float:
+    """P(W+ as extreme) over all 2^n sign flips of the non-zero differences, mid-ranked: the exact test by hand."""
+    import itertools
+
+    nz = d[d != 0]
+    ranks = sps.rankdata(np.abs(nz))
+    w_obs = ranks[nz > 0].sum()
+    ws = np.array([ranks[list(signs)].sum() for signs in itertools.product([False, True], repeat=nz.size)])
+    return float(np.mean(ws >= w_obs - 1e-9) if alternative == "greater" else np.mean(ws <= w_obs + 1e-9))
+
+
+def test_wilcoxon_is_exact_with_zeros_and_ties():
+    # success rates in steps of 50%: many zero differences and heavy ties, where scipy's "auto" goes normal
+    reference = np.array([0, 50, 0, 100, 50, 0, 0, 50, 100, 0, 50, 0, 0, 50, 100, 0, 0, 50, 0, 0], float)
+    test = np.array([50, 100, 0, 100, 100, 0, 50, 50, 50, 50, 100, 0, 100, 50, 100, 50, 0, 100, 0, 50], float)
+    d = test - reference
+    assert np.count_nonzero(d == 0) > 0 and len(set(np.abs(d[d != 0]))) < np.count_nonzero(d)
+    for alt in ("greater", "less"):
+        r = stats.wilcoxon_one_sided(test, reference, alt)
+        assert r.pvalue == pytest.approx(_brute_force_p(d, alt), abs=1e-12)
+        assert r.test == stats.EXACT_WILCOXON and r.n_nonzero == np.count_nonzero(d)
+    approx = sps.wilcoxon(test, reference, zero_method="wilcox", alternative="greater", method="approx").pvalue
+    assert abs(approx - stats.wilcoxon_one_sided(test, reference, "greater").pvalue) > 1e-4  # a real difference
+
+
+def test_signed_rank_null_is_a_distribution_symmetric_about_its_mean():
+    pmf = stats.signed_rank_null([1.5, 1.5, 3, 4.5, 4.5, 6])
+    assert pmf.sum() == pytest.approx(1.0) and np.allclose(pmf, pmf[::-1])
+
+
 def test_wilcoxon_reproduces_paper_suite2_nav_rows():
     # Appendix C.3 Suite 2 NAV: 11 segments, zero differences dropped, exact p. Rows: (diffs, W, p).
     rows = [([5, -10, -15], 1.0, 0.8750), ([5, -10, 15], 4.0, 0.3750), ([5, 10, 15, 20], 10.0, 0.0625)]

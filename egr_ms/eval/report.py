@@ -283,7 +283,7 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
         r1, sig1 = suite1_rows(s1)
         sections += [("Suite 1: action deviation under corruption (MSE on the relevant dims; Ratio lower is better)",
                       S1_HEADER, r1, "tab:suite1"),
-                     ("Suite 1: one-sided paired Wilcoxon, EGR Delta < baseline Delta",
+                     (f"Suite 1: one-sided paired Wilcoxon, EGR Delta < baseline Delta; p {stats.EXACT_WILCOXON}",
                       ["Panel", "Comparison", "n", "W", "p"], sig1, "tab:sig-suite1")]
         const_rows = suite1_const_rows(s1)
         if const_rows:
@@ -295,8 +295,8 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
         sections += [("Suite 2: rollouts (SR, EC: mean ± SE [bootstrap CI] over segments, %; Dist in m)",
                       S2_HEADER, r2, "tab:suite2"),
                      ("Suite 2: one-sided paired Wilcoxon on per-segment values (SR, EC: EGR > baseline; "
-                      "Dist: EGR < baseline)", ["Metric", "Condition", "Comparison", "n_seg", "nonzero", "W", "p"],
-                      wil, "tab:sig-suite2"),
+                      f"Dist: EGR < baseline); p {stats.EXACT_WILCOXON}",
+                      ["Metric", "Condition", "Comparison", "n_seg", "nonzero", "W", "p"], wil, "tab:sig-suite2"),
                      ("Suite 2: two-sided Fisher exact on pooled success counts (odds ratio EGR / baseline)",
                       ["Condition", "Comparison", "EGR n/N", "baseline n/N", "Odds ratio", "p"], fish,
                       "tab:fisher-suite2")]

@@ -9,8 +9,8 @@ What the paper prescribes and where it lives here:
 - Suite 1: Delta = MSE_corrupt - MSE_full per segment (app. C.1), Ratio in % (Table 1) -> `suite1_delta_ratio`,
   and the cell the Suite 1 tables print (Full / corrupt MSE mean ± SE, Ratio ± SE [CI]) -> `suite1_cell`.
 - Significance (app. C.3): one-sided paired Wilcoxon signed-rank on per-segment values, EGR the test arm, direction
-  per metric -> `wilcoxon_one_sided`, `METRIC_DIRECTION`; two-sided Fisher exact on pooled robot counts ->
-  `fisher_exact`; markers * / ** / *** -> `significance_marker`.
+  per metric, p exact with zeros and ties -> `wilcoxon_one_sided`, `signed_rank_null`, `METRIC_DIRECTION`;
+  two-sided Fisher exact on pooled robot counts -> `fisher_exact`; markers * / ** / *** -> `significance_marker`.
 
 >>> mean, se = mean_se([0.0, 100.0, 0.0, 0.0])
 >>> round(mean, 2), round(se, 2)
@@ -256,9 +256,12 @@ def suite1_cell(
     )
 
 
+EXACT_WILCOXON = "exact signed-rank (zero differences dropped, ties mid-ranked)"
+
+
 class WilcoxonResult(NamedTuple):
-    """scipy's statistic (one-sided: sum of ranks of positive test - reference differences, the paper's W),
-    p-value, the pair count, the non-zero difference count, the alternative used, and a note when degenerate."""
+    """The statistic (one-sided: sum of ranks of positive test - reference differences, the paper's W), p-value,
+    the pair count, the non-zero difference count, the alternative used, a note when degenerate, and the test."""
 
     statistic: float
     pvalue: float
@@ -266,18 +269,39 @@ class WilcoxonResult(NamedTuple):
     n_nonzero: int
     alternative: str
     note: str = ""
+    test: str = EXACT_WILCOXON
 
 
-def wilcoxon_one_sided(
-    test_arm: ArrayLike, reference: ArrayLike, alternative: str, method: str = "auto"
-) -> WilcoxonResult:
+def signed_rank_null(ranks: ArrayLike) -> np.ndarray:
+    """Exact null distribution of the signed-rank sum W+ over the given (mid-)ranks of the non-zero differences.
+
+    Under H0 each difference is positive or negative with probability 1/2, independently, so W+ is the sum of a
+    random subset of the ranks. Mid-ranks are multiples of 1/2: the returned pmf is over 2 W+ = 0, 1, ..., 2 sum.
+
+    >>> signed_rank_null([1, 2]).tolist()  # W+ in {0, 1, 2, 3}: 2 W+ in {0, 2, 4, 6}
+    [0.25, 0.0, 0.25, 0.0, 0.25, 0.0, 0.25]
+    """
+    doubled = np.rint(2 * np.asarray(ranks, dtype=np.float64)).astype(np.int64)
+    pmf = np.zeros(int(doubled.sum()) + 1)
+    pmf[0], top = 1.0, 0
+    for r in doubled:  # convolve with (1/2, 1/2) at shift r; probabilities stay in [0, 1]
+        shifted = np.zeros_like(pmf)
+        shifted[r:top + r + 1] = pmf[:top + 1]
+        pmf = 0.5 * (pmf + shifted)
+        top += r
+    return pmf
+
+
+def wilcoxon_one_sided(test_arm: ArrayLike, reference: ArrayLike, alternative: str) -> WilcoxonResult:
     """One-sided paired Wilcoxon signed-rank of test_arm (n,) against reference (n,), paired by segment (app. C.3).
 
     alternative is "less" / "greater" (H1 on test_arm - reference) or a metric key of METRIC_DIRECTION ("delta",
-    "sr", "ec", "dist"). Zero differences are dropped (scipy's zero_method="wilcox"), as the paper's Suite 2 NAV
-    table counts "nonzero diffs" and quotes the floor p = 2^-nonzero; method goes to scipy ("auto": exact for
-    small n). All differences zero gives p = 1.0 with a note instead of scipy's warning.
-    The paper's NAV SingleUseful row, 4 non-zero differences all favouring EGR, reads W = 10, p = 0.0625:
+    "sr", "ec", "dist"). Zero differences are dropped (zero_method "wilcox"), as the paper's Suite 2 NAV table
+    counts "nonzero diffs" and quotes the floor p = 2^-nonzero. The p-value is always exact (``signed_rank_null``),
+    ties included: scipy's "auto" switches to the normal approximation when there are zeros or ties, which on
+    our success rates (many ties at 0, 50 and 100%) moved p by about 0.01. All differences zero gives p = 1.0
+    with a note. The paper's NAV SingleUseful row, 4 non-zero differences all favouring EGR, reads W = 10,
+    p = 0.0625:
 
     >>> r = wilcoxon_one_sided([100, 80, 60, 40, 0, 0, 0, 0, 0, 0, 0], [95, 70, 45, 20, 0, 0, 0, 0, 0, 0, 0], "sr")
     >>> r.statistic, r.pvalue, r.n_nonzero
@@ -289,11 +313,15 @@ def wilcoxon_one_sided(
         raise ValueError(f"unknown alternative {alternative!r}; choose from {choices}")
     t, ref = _paired(test_arm, reference, ("test_arm", "reference"))
     d = t - ref
-    n_nonzero = int(np.count_nonzero(d))
-    if n_nonzero == 0:
+    nonzero = d[d != 0]
+    if nonzero.size == 0:
         return WilcoxonResult(0.0, 1.0, d.size, 0, alt, "all paired differences are zero; no evidence either way")
-    res = sps.wilcoxon(t, ref, zero_method="wilcox", alternative=alt, method=method)
-    return WilcoxonResult(float(res.statistic), float(res.pvalue), d.size, n_nonzero, alt)
+    ranks = sps.rankdata(np.abs(nonzero))  # ties share their mean rank
+    w_plus = float(ranks[nonzero > 0].sum())
+    pmf = signed_rank_null(ranks)
+    k = int(round(2 * w_plus))
+    p = pmf[k:].sum() if alt == "greater" else pmf[: k + 1].sum()
+    return WilcoxonResult(w_plus, float(min(1.0, p)), d.size, int(nonzero.size), alt)
 
 
 class FisherResult(NamedTuple):
