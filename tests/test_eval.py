@@ -151,7 +151,13 @@ def test_a_trial_with_the_demo_actions_succeeds_and_idle_actions_do_not():
                     assert not r["success"] and r["steps"] == seg.budget and r["dist"] > near
                 if seg.skill == "NAV":
                     assert r["ec"] is None and r["dist_to"] == "work_place"
+                    assert r["final_dist"] >= r["dist"]  # the last frame is at most as near as the nearest
+                    if demo:  # at success both tolerances hold on the last frame
+                        assert r["final_dist"] < near and r["final_yaw_err"] < SegmentedTask.NAV_YAW_TOL
+                    else:  # idle: the base never moved from the segment's start
+                        assert r["final_dist"] == pytest.approx(r["dist"], abs=1e-4)
                 else:
+                    assert "final_dist" not in r
                     assert r["ec"] is demo and r["dist_to"] == "focal"  # pressing the button is contact with it
     finally:
         env.close()

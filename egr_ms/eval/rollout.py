@@ -18,6 +18,9 @@ Metric definitions (recorded per trial):
 - ``dist`` (m): the minimum over frames 0..T of the distance between the active arm's tool centre and the focal
   actor's origin (MAN, touch; ``dist_to = "focal"``), or between the base's (x, y) and the segment's work place
   ``nav_goal(index)`` (NAV; ``dist_to = "work_place"``).
+- ``final_dist`` (m) and ``final_yaw_err`` (rad, absolute, wrapped), NAV only: the base's distance to the work place
+  and its heading error on the trial's last frame (at success or at the budget). A NAV segment succeeds within
+  ``NAV_POS_TOL`` and ``NAV_YAW_TOL``: these say which of the two a failed trial missed, and by how much.
 
 Every trial starts from a rebuilt scene: ``reset(seed, reconfigure=True)`` then the snapshot. Restoring a snapshot
 into a scene that has run other trials leaves PhysX's contact caches of those runs in place, and the same actions
@@ -41,6 +44,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.demos.benchmark import restore
+from egr_ms.envs.room import wrap_angle
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
 
@@ -87,13 +91,16 @@ class _Trial:
         # it looks for (a crack is a slot) is not an object a gripper can touch
         self.ec = None if self.nav or seg.kind == "touch" else False
         self.focal = None if self.nav else getattr(env, env.SEGMENTS[seg.index].focal[0])
-        self.goal = env.nav_goal(seg.index)[0, :2].clone() if self.nav else None
+        self.goal = env.nav_goal(seg.index)[0].clone() if self.nav else None  # (x, y, yaw)
         self.dist = float("inf")
+        self.final_dist = self.final_yaw_err = None
         self.update_dist(env)
 
     def update_dist(self, env) -> None:
         if self.nav:
-            d = torch.linalg.norm(env.agent.base_pose[0, :2] - self.goal)
+            base = env.agent.base_pose[0]
+            d = torch.linalg.norm(base[:2] - self.goal[:2])
+            self.final_dist, self.final_yaw_err = float(d), float(wrap_angle(base[2] - self.goal[2]).abs())
         else:
             d = torch.linalg.norm(env.agent.tcp[self.seg.arm].pose.p[0] - self.focal.pose.p[0])
         self.dist = min(self.dist, float(d))
@@ -107,8 +114,11 @@ class _Trial:
         self.done = self.success or self.steps >= self.seg.budget
 
     def result(self) -> dict:
-        return dict(success=self.success, ec=self.ec, dist=round(self.dist, 6), steps=self.steps,
-                    budget=self.seg.budget, dist_to=DIST_TO[self.seg.skill])
+        out = dict(success=self.success, ec=self.ec, dist=round(self.dist, 6), steps=self.steps,
+                   budget=self.seg.budget, dist_to=DIST_TO[self.seg.skill])
+        if self.nav:
+            out |= dict(final_dist=round(self.final_dist, 6), final_yaw_err=round(self.final_yaw_err, 6))
+        return out
 
 
 class TrialEnv(gym.Env):
