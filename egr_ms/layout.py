@@ -12,6 +12,8 @@ The rest of the package (experts, policy, Suite 1's relevant dims) uses these na
 
 from __future__ import annotations
 
+from egr_ms import sensors
+
 BASE = slice(0, 3)
 TORSO = slice(3, 4)
 LEFT_ARM = slice(4, 7)
@@ -38,10 +40,10 @@ RELEVANT = {"NAV": ("base",), "MAN": ("torso", "left_arm", "right_arm")}
 GRIPPER_OPEN = 1.0
 GRIPPER_CLOSED = -1.0
 
-# Sensor names, in the order the policy and the evidence use them.
-CAMERAS = ("head", "left_wrist", "right_wrist")
-TACTILE = "tactile"
-SENSORS = (*CAMERAS, TACTILE)
+# Sensor names, in the order the policy and the evidence use them (their facts: ``egr_ms.sensors``).
+SENSORS = sensors.names()
+CAMERAS = sensors.names(kind="camera")
+(TACTILE,) = sensors.names(kind="tactile")  # the evidence and the touch curation know one pad
 
 
 def _indices(s: slice) -> list[int]:

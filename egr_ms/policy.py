@@ -36,13 +36,14 @@ import torch.nn.functional as F
 from torch import nn
 
 from egr_ms import layout
+from egr_ms.sensors import image_sizes as rendered_sizes
 
 
 @dataclass(frozen=True)
 class PolicyConfig:
     # --- inputs ---
     sensors: tuple[str, ...] = layout.SENSORS  # sensor names, in the order of image_mask / evidence columns
-    image_sizes: tuple[tuple[int, int], ...] = ((64, 64), (64, 64), (64, 64), (32, 32))  # (H, W) per sensor
+    image_sizes: tuple[tuple[int, int], ...] = rendered_sizes(layout.SENSORS)  # (H, W) per sensor (egr_ms.sensors)
     patch: int = 16  # stride of the conv stem: 64x64 -> 16 tokens (pi0.5: SigLIP /14 at 224 -> 256; CPU budget)
     stem_channels: int = 32  # channels of the stem's first conv (doubled in the second)
     # spatial-softmax keypoints (robomimic / diffusion_policy's image head at 84-96 px): K expected (x, y) feature

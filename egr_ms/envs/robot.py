@@ -8,7 +8,7 @@ Control modes (action layout in ``egr_ms.layout``):
 Sensors: ``head`` (torso, forward and down), ``left_wrist`` and ``right_wrist`` (on the hands, looking along
 the approach axis past the fingertips), all RGB + segmentation at 64x64 by default, and ``tactile``: a depth
 camera inside the right gripper's fingertip pad (32x32) whose picture ``egr_ms.envs.tactile`` turns into a
-GelSight-style image.
+GelSight-style image. Their names, sizes and mounts come from ``egr_ms.sensors``; ``CAMERA_OPTICS`` adds the optics.
 """
 
 from __future__ import annotations
@@ -27,7 +27,7 @@ from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController
 from mani_skill.agents.registration import register_agent
 from mani_skill.sensors.camera import CameraConfig
 
-from egr_ms import layout
+from egr_ms import sensors
 from egr_ms.envs import robot_urdf as U
 from egr_ms.envs import room
 
@@ -84,6 +84,17 @@ HEAD_FOV = 1.0  # rad (57 deg): wide enough for the room ahead, narrow enough th
 # pixels at 64x64 (the head must be "useful" in manipulation, appendix B Filter 2)
 WRIST_QUAT = _camera_quat(0.3)  # along the approach axis, tilted back toward the base: the view covers the
 # gripper's work space, not the room ahead (driving up to furniture, the wrists see it only on arrival)
+_WRIST_OPTICS = dict(pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], WRIST_QUAT), fov=1.2, near=0.01, far=5)
+# Per sensor of the registry (egr_ms.sensors: name, size, mount): its pose on the mount link and its optics
+CAMERA_OPTICS: dict[str, dict] = {
+    "head": dict(pose=sapien.Pose(), fov=HEAD_FOV, near=0.05, far=12),
+    "left_wrist": _WRIST_OPTICS,
+    "right_wrist": _WRIST_OPTICS,
+    "tactile": dict(pose=sapien.Pose(), fov=TACTILE_FOV, near=TACTILE_NEAR, far=TACTILE_FAR, shader_pack="default"),
+}
+_missing = [s.name for s in sensors.SENSORS if s.name not in CAMERA_OPTICS]
+if _missing:
+    raise ValueError(f"sensors {_missing} of egr_ms.sensors have no optics in envs.robot.CAMERA_OPTICS")
 
 
 @register_agent()
@@ -110,17 +121,9 @@ class MobileBimanual(BaseAgent):
     # ------------------------------------------------------------------ sensors
     @property
     def _sensor_configs(self):
-        return [
-            CameraConfig("head", pose=sapien.Pose(), width=64, height=64, fov=HEAD_FOV, near=0.05, far=12,
-                         entity_uid=U.HEAD_CAMERA_LINK),
-            *[
-                CameraConfig(f"{side}_wrist", pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], WRIST_QUAT),
-                             width=64, height=64, fov=1.2, near=0.01, far=5, entity_uid=U.hand_link(side))
-                for side in U.SIDES
-            ],
-            CameraConfig(layout.TACTILE, pose=sapien.Pose(), width=32, height=32, fov=TACTILE_FOV,
-                         near=TACTILE_NEAR, far=TACTILE_FAR, entity_uid=U.TACTILE_LINK, shader_pack="default"),
-        ]
+        # name, size and mount from the sensor registry; the optics from CAMERA_OPTICS
+        return [CameraConfig(s.name, width=s.size[1], height=s.size[0], entity_uid=s.mount, **CAMERA_OPTICS[s.name])
+                for s in sensors.SENSORS]
 
     # ------------------------------------------------------------------ controllers
     @property

@@ -21,6 +21,7 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from egr_ms import sensors
 from egr_ms.fileio import atomic_path
 
 ROBOT_UID = "egr_bimanual"
@@ -80,8 +81,9 @@ def finger_joint_names(side: str) -> list[str]:
 BASE_JOINTS = ["root_x_axis_joint", "root_y_axis_joint", "root_z_rotation_joint"]
 TORSO_JOINT = "torso_lift_joint"
 TORSO_LINK = "torso_link"
-HEAD_CAMERA_LINK = "head_camera_link"
-TACTILE_LINK = "right_tactile_pad"
+# the sensors' mount links, named in the sensor registry (the wrist cameras sit on ``hand_link``)
+HEAD_CAMERA_LINK = sensors.get("head").mount
+TACTILE_LINK = sensors.get("tactile").mount
 
 
 def tcp_link(side: str) -> str:

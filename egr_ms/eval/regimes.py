@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import torch
 
-from egr_ms import layout
+from egr_ms import layout, sensors
 from egr_ms.choices import check_choice
 from egr_ms.corruption import color_shift, corrupt_sensors, evaluation_erasure, gaussian_blur
 from egr_ms.demos.curate import KIND_REGIMES, REGIMES
@@ -47,7 +47,8 @@ class DistractorConfig:
     """RealDistractor placement (``SegmentedTask.place_distractors``), redrawn for every trial."""
 
     where: str = "camera"  # "camera": on the surface a camera sees; "surface": next to the focal object
-    camera: str = "head"  # the camera whose view receives them (the only camera every task points at its scene)
+    # the camera whose view receives them: the head (the only camera every task points at its scene)
+    camera: str = sensors.names(role="head")[0]
     count: int = 2  # of the 3 distractor actors (capsule, ring, cross)
 
 
