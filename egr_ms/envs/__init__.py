@@ -1,9 +1,15 @@
-"""ManiSkill envs of egr-ms: the mobile bimanual robot and its scenes. Importing registers them."""
+"""ManiSkill envs of egr-ms: the mobile bimanual robot and its scenes. Importing registers them.
+
+Also the env side of the benchmark: ``restore(env, segment)`` puts an env into a curated segment's first frame.
+"""
+
+import numpy as np
+import torch
 
 from egr_ms.choices import check_choice
 from egr_ms.envs import robot as _robot  # noqa: F401  (registers the agent)
 from egr_ms.envs import sensor_check as _sensor_check  # noqa: F401
-from egr_ms.envs.tasks import TASK_IDS
+from egr_ms.envs.tasks import TASK_IDS, TASKS, TOUCH_TASK_IDS, segment_kind
 
 SCENE_IDS: tuple[str, ...] = ("EGR-SensorCheck-v0",)
 
@@ -23,4 +29,21 @@ def fresh_reset(env, seed: int) -> tuple[dict, dict]:
     return env.reset(seed=seed, options={"reconfigure": True})
 
 
-__all__ = ["TASK_IDS", "SCENE_IDS", "check_task_id", "fresh_reset"]
+def state_tensors(state: dict, batch: int = 1) -> dict:
+    """A snapshot (nested dict of numpy arrays without a batch axis) as the batched torch tensors
+    ``set_state_dict`` takes (repeated ``batch`` times)."""
+    return {k: state_tensors(v, batch) if isinstance(v, dict) else
+            torch.as_tensor(np.asarray(v))[None].repeat(batch, *([1] * np.ndim(v))) for k, v in state.items()}
+
+
+def restore(env, seg) -> dict:
+    """Reset ``env`` (unwrapped, one scene) with the episode's seed and restore the first frame of ``seg`` (a
+    ``demos.benchmark.BenchmarkSegment``: its ``seed`` and ``state()`` snapshot); returns its observation. The
+    reset rebuilds the scene (``fresh_reset``)."""
+    fresh_reset(env, seg.seed)
+    env.set_state_dict(state_tensors(seg.state(), env.num_envs))
+    return env.get_obs()
+
+
+__all__ = ["TASK_IDS", "TASKS", "TOUCH_TASK_IDS", "SCENE_IDS", "check_task_id", "fresh_reset", "restore",
+           "segment_kind", "state_tensors"]

@@ -32,9 +32,11 @@ import torch
 from egr_ms import evidence as ev
 from egr_ms import layout
 from egr_ms.envs.scripted import servo_pad
+from egr_ms.envs.tasks import TASKS, TOUCH_TASK_IDS
 from egr_ms.envs.touch_task import ASSETS, PRESS, load, signatures  # noqa: F401  (load, PRESS: this API too)
 
-TASK_IDS = {"board_crack": "EGR-BoardCrack-v0", "rod_code": "EGR-RodCode-v0"}
+# reference-signature name -> env id of every touch task (the task registry: ``TOUCH`` task classes)
+TASK_IDS = {TASKS[t].TACTILE_TASK: t for t in TOUCH_TASK_IDS}
 # Reference press offsets, pad centre minus feature centre (m): along the slide axis y, within which a
 # demonstration stops on the feature, and across it (x) where the feature is short across (the code's bumps
 # move off their reference pixels with 2 mm of offset; the crack runs across the whole pad).
@@ -92,8 +94,6 @@ def build_references(task: str, seeds=(0, 1)) -> dict[str, np.ndarray]:
 
 def make_env(task: str, **kwargs):
     import gymnasium as gym
-
-    from egr_ms.envs.tasks import board_crack, rod_code  # noqa: F401  (registers the envs)
 
     if task not in TASK_IDS:
         raise ValueError(f"unknown touch task {task!r}; choose from {', '.join(TASK_IDS)}")

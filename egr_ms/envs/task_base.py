@@ -65,6 +65,9 @@ class Segment:
 
 
 class SegmentedTask(BimanualEnv):
+    # What the rest of the package knows of a task class (the task registry, ``envs.tasks``, reads them):
+    TOUCH: bool = False  # a touch task: its segments are curated and reported as the "touch" kind, not NAV / MAN
+    EXPERT: str = ""  # "module:Class" of its scripted expert (imported on first use, ``demos.experts``)
     SEGMENTS: tuple[Segment, ...] = ()
     INSTRUCTION: str = ""  # format string over the episode's ``instruction_slots``
     COLOR_SLOTS: dict[str, str] = {}  # instruction field -> task variable with a palette index (``draw_colors``)

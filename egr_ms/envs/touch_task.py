@@ -45,6 +45,8 @@ def load(task: str, folder: Path = ASSETS) -> tuple[torch.Tensor, torch.Tensor] 
 
 
 class SlideToFeatureTask(SegmentedTask):
+    TOUCH = True  # the vision-tactile platform's counterparts: their segments are of the touch kind
+    EXPERT = "egr_ms.demos.experts.touch:SlideToFeatureExpert"  # one expert slides to every task's feature
     TACTILE_TASK: str = ""  # name of the shipped reference signatures (``tactile_refs``)
     SURFACE_TOP: float = 0.0  # height of the surface the pad slides on (m)
     SURFACE_HALF_X: float = 0.0  # its half width across the slide axis (m)

@@ -4,7 +4,8 @@ Usage:
     python -m egr_ms.demos.experts [--task ID|all] [--seeds 50] [--first-seed 0]
 
 Each expert is a batched phase machine over privileged state (``base.Expert``) driving the real action
-space, so its demonstrations replay with the same controller. ``rollout`` runs one seeded episode.
+space, so its demonstrations replay with the same controller. A task class names its expert (``EXPERT``,
+beside the task in ``egr_ms.envs.tasks``); ``expert_class`` finds it. ``rollout`` runs one seeded episode.
 """
 
 from __future__ import annotations
@@ -15,29 +16,19 @@ import torch
 
 from egr_ms.demos.experts.base import Expert
 
-# task id -> "module:class" (imported on first use, so a task's expert module loads only when needed)
-EXPERTS: dict[str, str] = {
-    "EGR-TidyBlock-v0": "egr_ms.demos.experts.tidy_block:TidyBlockExpert",
-    "EGR-PushBlock-v0": "egr_ms.demos.experts.push_block:PushBlockExpert",
-    "EGR-ShelfReach-v0": "egr_ms.demos.experts.shelf_reach:ShelfReachExpert",
-    "EGR-PressButton-v0": "egr_ms.demos.experts.press_button:PressButtonExpert",
-    "EGR-CrossRoom-v0": "egr_ms.demos.experts.cross_room:CrossRoomExpert",
-    "EGR-FetchDeliver-v0": "egr_ms.demos.experts.fetch_deliver:FetchDeliverExpert",
-    "EGR-BoardCrack-v0": "egr_ms.demos.experts.touch:SlideToFeatureExpert",
-    "EGR-RodCode-v0": "egr_ms.demos.experts.touch:SlideToFeatureExpert",
-}
-
 
 def expert_class(task_id: str) -> type[Expert]:
-    """The expert class of ``task_id``; a clear error for unknown tasks or ones without an expert yet."""
-    from egr_ms.envs import check_task_id
+    """The expert class of ``task_id``, named by its task class (``SegmentedTask.EXPERT``, "module:Class") and
+    imported on first use, so a task's expert module loads only when needed; a clear error for unknown tasks or
+    ones without an expert yet."""
+    from egr_ms.envs import TASKS, check_task_id
 
-    check_task_id(task_id)
-    module, name = EXPERTS[task_id].split(":")
+    spec = TASKS[check_task_id(task_id)].EXPERT
     try:
+        module, name = spec.split(":")
         return getattr(importlib.import_module(module), name)
-    except (ModuleNotFoundError, AttributeError) as e:
-        raise ValueError(f"no scripted expert for {task_id} ({EXPERTS[task_id]}): {e}") from e
+    except (ValueError, ModuleNotFoundError, AttributeError) as e:
+        raise ValueError(f"no scripted expert for {task_id} (its EXPERT is {spec!r}): {e}") from e
 
 
 def rollout(env, expert: Expert, seed: int, max_steps: int, on_step=None) -> dict:

@@ -70,6 +70,7 @@ class CrossRoomEnv(SegmentedTask):
       the drawer
     - push_drawer: the drawer is 3 cm or more further into the cabinet than at the start
     """
+    EXPERT = "egr_ms.demos.experts.cross_room:CrossRoomExpert"  # its scripted expert (demos.experts.expert_class)
 
     SEGMENTS = (
         Segment("drive_to_doorway", "NAV", focal=("doorway",), budget=100),

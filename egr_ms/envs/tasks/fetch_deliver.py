@@ -41,6 +41,7 @@ class FetchDeliverEnv(SegmentedTask):
       still grasped
     - place: the cup stands on the tray and neither gripper holds it
     """
+    EXPERT = "egr_ms.demos.experts.fetch_deliver:FetchDeliverExpert"  # its scripted expert (demos.experts.expert_class)
 
     SEGMENTS = (
         Segment("drive_to_counter", "NAV", focal=("counter",), budget=100),

@@ -38,6 +38,7 @@ class PressButtonEnv(SegmentedTask):
     - press: the active arm touches the button (the right arm with its pad); ``pressed`` latches
     - release: the button was pressed and the active arm's pressing point is 5 cm or more from it
     """
+    EXPERT = "egr_ms.demos.experts.press_button:PressButtonExpert"  # its scripted expert (demos.experts.expert_class)
 
     SEGMENTS = (
         Segment("drive_to_console", "NAV", focal=("console",), budget=160),

@@ -31,6 +31,7 @@ class PushBlockEnv(SegmentedTask):
     - drive_to_table: base within the NAV tolerance (8 cm, 0.15 rad) of the work place in front of the table
     - push: the block's centre lies within 4 cm of the target's centre and the block is on the table top
     """
+    EXPERT = "egr_ms.demos.experts.push_block:PushBlockExpert"  # its scripted expert (demos.experts.expert_class)
 
     SEGMENTS = (
         Segment("drive_to_table", "NAV", focal=("table",), budget=160),

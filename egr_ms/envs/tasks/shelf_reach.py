@@ -48,6 +48,7 @@ class ShelfReachEnv(SegmentedTask):
     - grasp: the active arm grasps the can
     - retrieve: the can, still grasped, has come 8 cm out of the cell toward the robot
     """
+    EXPERT = "egr_ms.demos.experts.shelf_reach:ShelfReachExpert"  # its scripted expert (demos.experts.expert_class)
 
     SEGMENTS = (
         Segment("drive_to_shelf", "NAV", focal=("shelf",), budget=160),

@@ -32,6 +32,7 @@ class TidyBlockEnv(SegmentedTask):
     - pick: the active arm grasps the block and it is 4 cm above the table
     - place: the block rests inside the bin and neither gripper holds it
     """
+    EXPERT = "egr_ms.demos.experts.tidy_block:TidyBlockExpert"  # its scripted expert (demos.experts.expert_class)
 
     SEGMENTS = (
         Segment("drive_to_table", "NAV", focal=("table",), budget=160),
