@@ -17,7 +17,7 @@ import collections
 import torch
 
 from egr_ms.demos.dataset import DemoDataset
-from egr_ms.train.checkpoint import PolicyRunner
+from egr_ms.policy_runner import PolicyRunner
 
 FRACTIONS = (0.0, 0.25, 0.5, 0.75)
 

@@ -17,7 +17,7 @@ from egr_ms.eval import cli, regimes, report, stats, tables
 from egr_ms.eval.policies import predict_rows, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
 from egr_ms.policy import PolicyConfig
-from egr_ms.train.checkpoint import PolicyRunner
+from egr_ms.policy_runner import PolicyRunner
 
 TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
 SEGMENTS = load_benchmark()

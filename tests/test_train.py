@@ -11,8 +11,9 @@ import torch
 from egr_ms.demos.collect import collect
 from egr_ms.demos.dataset import STATE_DIM
 from egr_ms.policy import PolicyConfig
+from egr_ms.policy_runner import PolicyRunner
 from egr_ms.train import trainer
-from egr_ms.train.checkpoint import CheckpointError, PolicyRunner, load_checkpoint
+from egr_ms.train.checkpoint import CheckpointError, load_checkpoint
 
 TASK = "EGR-PushBlock-v0"
 TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
@@ -176,3 +177,4 @@ def test_balanced_training_run_draws_by_segment_type(demos, tmp_path):
     summary = trainer.train(tiny(balance=1.0), demos, tmp_path / "run", progress=False)
     assert summary["steps"] == 6
     assert load_checkpoint(tmp_path / "run" / "policy.pt")["train_config"]["balance"] == 1.0
+

@@ -21,15 +21,16 @@ from pathlib import Path
 
 import torch
 
-from egr_ms import layout
+from egr_ms import layout, sensors
 from egr_ms.eval.results import file_id
 from egr_ms.policy import PolicyConfig, images_to_float
-from egr_ms.train.checkpoint import CheckpointError, PolicyRunner
+from egr_ms.policy_runner import PolicyRunner
+from egr_ms.train.checkpoint import CheckpointError
 
 MIN_ROWS = 4  # pad policy calls to this many rows (batch invariance, see the module docstring)
 MAX_ROWS = 64  # rows per policy call (Suite 1 batches a segment's frames)
-# What the benchmark envs render (robot._sensor_configs): 64x64 cameras and the 32x32 pad, as the default policy.
-ENV_IMAGE_SIZES: dict[str, tuple[int, int]] = dict(zip(layout.SENSORS, PolicyConfig().image_sizes, strict=True))
+# What the benchmark envs render (the sensor registry; robot._sensor_configs): 64x64 cameras and the 32x32 pad.
+ENV_IMAGE_SIZES: dict[str, tuple[int, int]] = {s.name: s.size for s in sensors.SENSORS}
 _NAME_RE = re.compile(r"^([A-Za-z0-9_.+-]+)=(.+)$")
 
 
