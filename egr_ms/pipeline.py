@@ -78,14 +78,14 @@ def stage_demos_train(out: Path, profile: Profile) -> Path:
 
 
 def stage_benchmark(out: Path, profile: Profile) -> Path:
-    from egr_ms.demos import benchmark, curate
+    from egr_ms.demos import curate
     from egr_ms.demos.collect import collect, print_summary
     from egr_ms.envs import TASK_IDS
     from egr_ms.fileio import atomic_path
 
     d = profile.demos
     print_summary(collect(list(TASK_IDS), d.eval_episodes, d.eval_seed, out / "demos" / "eval", d.num_workers))
-    bench = benchmark.build(out / "demos" / "eval", out / "benchmark")
+    bench = curate.build(out / "demos" / "eval", out / "benchmark")
     table = curate.funnel_markdown(bench["funnel"], bench["vision_tasks"])
     print(table)
     with atomic_path(out / "funnel.md") as tmp:

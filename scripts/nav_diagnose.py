@@ -37,13 +37,13 @@ def main() -> None:
 
     import egr_ms.envs  # noqa: F401
     from egr_ms import layout
-    from egr_ms.demos.benchmark import load_benchmark, restore
+    from egr_ms.demos.benchmark import load_benchmark
     from egr_ms.demos.dataset import state_vector
     from egr_ms.demos.experts.base import drive_action
-    from egr_ms.envs import fresh_reset
+    from egr_ms.envs import fresh_reset, restore
     from egr_ms.envs.room import wrap_angle
     from egr_ms.eval.policies import float_views
-    from egr_ms.train.checkpoint import PolicyRunner
+    from egr_ms.policy_runner import PolicyRunner
 
     runner = PolicyRunner.load(args.ckpt)
     stride = args.stride or runner.cfg.chunk // 2

@@ -252,7 +252,7 @@ def test_benchmark_snapshot_restore_reproduces_the_segments_frames(demos, tmp_pa
     import gymnasium as gym
 
     src, _ = demos
-    built = benchmark.build(src, tmp_path / "bench")
+    built = curate.build(src, tmp_path / "bench")
     segs = benchmark.load_benchmark(tmp_path / "bench")
     assert [s.id for s in segs] == [s.id for s in built["segments"]] and segs
     assert benchmark.benchmark_seeds(tmp_path / "bench") == {TASK: [100, 101]}
@@ -260,7 +260,9 @@ def test_benchmark_snapshot_restore_reproduces_the_segments_frames(demos, tmp_pa
     assert seg.regimes["Clean"] == [] and set(seg.useful) | set(seg.useless) == set(layout.SENSORS)
     env = gym.make(TASK)
     u = env.unwrapped
-    obs = benchmark.restore(u, seg)
+    from egr_ms.envs import restore
+
+    obs = restore(u, seg)
     with h5py.File(src / TASK / f"traj_{seg.seed}.h5") as f:
         g = f[f"traj_{seg.seed}"]
         for s in layout.SENSORS:
@@ -337,10 +339,10 @@ def test_dart_noise_perturbs_the_executed_actions_and_keeps_the_experts_labels(d
     env = gym.make(TASK, obs_mode="state_dict", control_mode=col.CONTROL_MODE)
     try:
         u = env.unwrapped
-        from egr_ms.envs import fresh_reset
+        from egr_ms.envs import fresh_reset, state_tensors
 
         fresh_reset(u, 100)
-        u.set_state_dict(benchmark.state_tensors(first_state))
+        u.set_state_dict(state_tensors(first_state))
         for a in executed[:40]:
             u.step(torch.as_tensor(a)[None])
         assert np.allclose(u.agent.robot.get_qpos()[0].numpy(), qpos[40], atol=1e-3)
@@ -375,9 +377,9 @@ def test_touch_demos_show_the_stop_they_end_with(tmp_path, monkeypatch):
     assert slide_speed > 0.03 and (np.abs(held) < 0.2 * slide_speed).all()
     assert (ep.evidence[-settle:, layout.SENSORS.index(layout.TACTILE)] > 0.9).all()  # the pad is on the code
     DemoDataset(tmp_path)[len(DemoDataset(tmp_path)) - 1]  # every frame's segment is one of the episode's
-    from egr_ms.eval import baselines
+    from egr_ms.demos.dataset import find_episodes, load_actions
 
-    (read,) = baselines.load_segment_actions(tmp_path)  # Suite 1's constant baseline reads it
+    (read,) = [load_actions(*e) for e in find_episodes(tmp_path)]  # Suite 1's constant baseline reads it
     assert read.task == task
     monkeypatch.setattr(SlideToFeatureTask, "SETTLE_STEPS", 0)
     with pytest.raises(tj.TrajectoryError, match="settle frames"):

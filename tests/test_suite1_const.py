@@ -13,7 +13,7 @@ import pytest
 import torch
 
 from egr_ms.demos import trajectory as tj
-from egr_ms.demos.dataset import STATE_DIM
+from egr_ms.demos.dataset import STATE_DIM, EpisodeActions
 from egr_ms.eval import baselines, cli, report, suite1
 from egr_ms.eval.policies import Policy, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
@@ -81,7 +81,7 @@ def test_mse_const_is_the_constant_chunk_against_the_masked_targets():
 
 # ------------------------------------------------------------------ the constant chunks
 def _ep(task, actions, segments):
-    return baselines.SegmentActions(task, 0, np.asarray(actions, dtype=np.float64), segments)
+    return EpisodeActions(task, 0, np.asarray(actions, dtype=np.float64), segments)
 
 
 def test_constant_chunks_hand_computed_with_fallback():
@@ -146,10 +146,16 @@ def test_training_demos_load_without_the_simulator(tmp_path):
     tj.write_episode(tmp_path / push, 0, {"actions": np.ones((2, 12)), "expert_actions": np.zeros((2, 12))},
                      dict(instruction="x", segments=[dict(name="push", start=0, end=2)]), dict(env_id=push))
     assert baselines.train_constants(tmp_path, 2, [push])[push, "push"].abs().max() == 0
-    with pytest.raises(tj.TrajectoryError, match="no episodes under .* for tasks \\['EGR-CrossRoom-v0'\\]"):
-        baselines.load_segment_actions(tmp_path, ["EGR-CrossRoom-v0"])
+    # a task id is checked against the tasks the folder holds
+    with pytest.raises(tj.TrajectoryError, match="no episodes under .* for tasks \\['EGR-PushBlok-v0'\\]: unknown "
+                       "task 'EGR-PushBlok-v0' \\(did you mean 'EGR-PushBlock-v0'\\?\\); choose from EGR-PressButton"):
+        baselines.train_constants(tmp_path, 2, ["EGR-PushBlok-v0"])
+    (tmp_path / "EGR-CrossRoom-v0").mkdir()  # a task folder without finished episodes
+    with pytest.raises(tj.TrajectoryError, match="no episodes under .* for tasks \\['EGR-CrossRoom-v0'\\] "
+                       "\\(the training demos for the constant baseline\\)"):
+        baselines.train_constants(tmp_path, 2, ["EGR-CrossRoom-v0"])
     with pytest.raises(tj.TrajectoryError, match="no demonstration folder"):
-        baselines.load_segment_actions(tmp_path / "nope")
+        baselines.train_constants(tmp_path / "nope", 2)
 
 
 # ------------------------------------------------------------------ the CLI end to end

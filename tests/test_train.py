@@ -178,3 +178,34 @@ def test_balanced_training_run_draws_by_segment_type(demos, tmp_path):
     assert summary["steps"] == 6
     assert load_checkpoint(tmp_path / "run" / "policy.pt")["train_config"]["balance"] == 1.0
 
+
+# Run as a script in a fresh interpreter: a finder that refuses the simulator's packages, then the module.
+BLOCK_SIMULATOR = """
+import importlib.abc, runpy, sys
+
+class NoSimulator(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("mani_skill", "sapien"):
+            raise ImportError(f"{name} is blocked: this run must not need the simulator")
+        return None
+
+sys.meta_path.insert(0, NoSimulator())
+module, sys.argv = sys.argv[1], sys.argv[1:]
+runpy.run_module(module, run_name="__main__", alter_sys=True)
+"""
+
+
+def _without_simulator(module: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", BLOCK_SIMULATOR, module, *args], capture_output=True, text=True,
+                          env={**os.environ, "OMP_NUM_THREADS": "1"}, timeout=300)
+
+
+def test_training_runs_with_the_simulator_blocked(demos, tmp_path):
+    out = _without_simulator("egr_ms.train", "--egr", "--profile", "smoke", "--data", str(demos), "--out",
+                             str(tmp_path / "run"), "--steps", "2", "--batch-size", "2", "--num-workers", "0",
+                             "--threads", "1")
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert (tmp_path / "run" / "policy.pt").exists() and "L_flow" in out.stdout
+    # the blocker works: the env side cannot be imported under it
+    refused = _without_simulator("egr_ms.envs.robot")
+    assert refused.returncode != 0 and "ImportError: sapien is blocked" in refused.stderr

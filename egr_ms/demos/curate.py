@@ -21,19 +21,28 @@ T1. the pad touches the segment's task objects (focal or interaction) on at leas
 T2. every camera is useless by the paper's rule, so the pad is the one useful sensor (what SingleUseful needs).
 
 The regimes and the sensors each one corrupts are fixed here, per segment (``regime_sensors``), so evaluation
-only reads them.
+only reads them. ``build`` runs the whole curation and writes the benchmark folder (``demos.benchmark`` reads it);
+a segment's kind (NAV, MAN or touch) comes from its task class (``envs.tasks.segment_kind``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 
+import h5py
 import numpy as np
 
-from egr_ms import layout
+from egr_ms import layout, sensors
+from egr_ms.demos import benchmark as bm
+from egr_ms.demos import trajectory as tj
+from egr_ms.demos.dataset import find_episodes
+from egr_ms.fileio import atomic_path, write_json
 
-WRISTS = ("left_wrist", "right_wrist")
+# the sensors each filter reads, by their curation role in the sensor registry
+HEAD = sensors.names(role="head")
+WRISTS = sensors.names(role="wrist")
+PADS = sensors.names(role="tactile")
 REGIMES = ("Clean", "NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
 KIND_REGIMES = {  # which regimes apply to which kind of segment (paper Sec. 4.2; touch: the tactile platform's)
     "NAV": ("Clean", "SingleUseful"),
@@ -75,7 +84,7 @@ def filter1(G: np.ndarray, cfg: CurationConfig = DEFAULT) -> bool:
 
 def filter2(useless: np.ndarray) -> bool:
     """Filter 2: the head camera is useful. ``useless`` is (M,) over ``layout.SENSORS``."""
-    return not bool(useless[layout.SENSORS.index("head")])
+    return not any(bool(useless[layout.SENSORS.index(h)]) for h in HEAD)
 
 
 def filter3(skill: str, useless: np.ndarray) -> bool:
@@ -117,7 +126,7 @@ def regime_sensors(kind: str, useless: np.ndarray, mean_evidence: np.ndarray) ->
     """
     sensors = list(layout.SENSORS)
     useful = [s for s, x in zip(sensors, useless, strict=True) if not x]
-    keep = {"NAV": "head", "touch": layout.TACTILE}.get(kind)
+    keep = {"NAV": HEAD[0], "touch": PADS[0]}.get(kind)
     if kind == "MAN":
         keep = max(useful, key=lambda s: mean_evidence[sensors.index(s)]) if useful else None
     out = {}
@@ -148,7 +157,7 @@ def classify(kind: str, E: np.ndarray, G: np.ndarray, pad_on_task: np.ndarray | 
             raise ValueError("touch segments need pad_on_task (per-frame contact with the task objects)")
         if not touch_filter1(pad_on_task, cfg):
             return 0, useless
-        useless[layout.SENSORS.index(layout.TACTILE)] = False
+        useless[[layout.SENSORS.index(p) for p in PADS]] = False
         return 1 + int(touch_filter2(useless)), useless
     if not filter1(G, cfg):
         return 0, useless
@@ -190,19 +199,86 @@ def funnel_markdown(counts: dict[str, list[int]], tasks: int) -> str:
     return "\n".join(lines)
 
 
+def build(data: Path, out: Path) -> dict:
+    """Curate every segment of every episode under ``data``; write ``out/benchmark.json`` + ``snapshots.h5``.
+    Returns the kept ``segments`` (``BenchmarkSegment``), the ``funnel`` counts and the numbers of
+    ``vision_tasks`` and ``episodes``. A segment's kind comes from its task class (``envs.tasks.segment_kind``)."""
+    from tqdm import tqdm
+
+    from egr_ms.envs.tasks import is_touch_task, segment_kind
+
+    episodes = find_episodes(data)
+    segments, passed_rows, states = [], [], {}
+    for task, seed, json_path in tqdm(episodes, desc="curate", unit="ep"):
+        meta = tj.read_meta(json_path)["episodes"][0]
+        g = tj.open_h5(json_path.with_suffix(".h5"), seed)
+        try:
+            E, G, actions = g["evidence"][:], g["gate"][:], g["actions"][:]
+            contact_id = g["obs/extra/tactile_contact_id"][:]
+            for s in meta["segments"]:
+                kind = segment_kind(task, s["skill"])
+                frames = slice(s["start"], s["end"])
+                on_task = np.isin(contact_id[frames], s["focal_ids"] + s["interaction_ids"])
+                passed, useless = classify(kind, E[frames], G[frames], on_task)
+                passed_rows.append((kind, passed))
+                if not is_kept(kind, passed):
+                    continue
+                mean_e = E[frames].mean(0)
+                seg = bm.BenchmarkSegment(
+                    id=f"{task}_s{seed}_k{s['index']}", task=task, seed=seed, index=s["index"], name=s["name"],
+                    skill=s["skill"], kind=kind, instruction=meta["instruction"], start=s["start"],
+                    length=s["end"] - s["start"], budget=max(s["budget"], int(np.ceil(1.5 * (s["end"] - s["start"])))),
+                    arm=s["arm"], relevant_dims=s["relevant_dims"], focal_ids=s["focal_ids"],
+                    interaction_ids=s["interaction_ids"],
+                    useful=[m for m, u in zip(layout.SENSORS, useless, strict=True) if not u],
+                    useless=[m for m, u in zip(layout.SENSORS, useless, strict=True) if u],
+                    mean_evidence={m: round(float(e), 4) for m, e in zip(layout.SENSORS, mean_e, strict=True)},
+                    regimes=regime_sensors(kind, useless, mean_e), phase=segment_phase(kind, s))
+                segments.append(seg)
+                states[seg.id] = (tj.read_tree(g["env_states"], s["start"]),
+                                  actions[s["start"]: min(len(actions), s["end"] + bm.CHUNK_MAX - 1)])
+        finally:
+            g.file.close()
+    out.mkdir(parents=True, exist_ok=True)
+    with atomic_path(out / "snapshots.h5") as tmp:
+        with h5py.File(tmp, "w") as f:
+            for sid, (state, acts) in states.items():
+                grp = f.create_group(sid)
+                tj.write_tree(grp.create_group("state"), state)
+                grp.create_dataset("actions", data=acts)
+    counts = funnel(passed_rows)
+    vision_tasks = sorted({t for t, _, _ in episodes if not is_touch_task(t)})
+    seeds = {t: sorted({s for tt, s, _ in episodes if tt == t}) for t in sorted({t for t, _, _ in episodes})}
+    write_json(out / "benchmark.json", dict(
+        schema=dict(name=bm.SCHEMA, version=bm.SCHEMA_VERSION), curation=asdict(DEFAULT), source=str(data),
+        episode_seeds=seeds, funnel=counts,
+        segments=[{k: v for k, v in asdict(s).items() if k != "snapshots_path"} for s in segments]))
+    for s in segments:
+        s.snapshots_path = str(out / "snapshots.h5")
+    return dict(segments=segments, funnel=counts, vision_tasks=len(vision_tasks), episodes=len(episodes))
+
+
+def segment_phase(kind: str, segment: dict) -> str | None:
+    """A MAN-kind segment's phase from its annotation: "in_contact" when it starts holding or pressing its object,
+    "approach" otherwise; None for the other kinds."""
+    if kind != "MAN":
+        return None
+    if "starts_in_contact" not in segment:
+        raise tj.TrajectoryError(f"segment {segment['name']!r} has no starts_in_contact annotation: the episode "
+                                 "was collected before it existed; recollect the evaluation episodes")
+    return "in_contact" if segment["starts_in_contact"] else "approach"
+
+
 def main(argv: list[str] | None = None) -> dict:
     import argparse
-
-    from egr_ms.demos import benchmark
-    from egr_ms.demos import trajectory as tj
 
     parser = argparse.ArgumentParser(prog="python -m egr_ms.collect curate", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--data", default="demos/eval", help="collected evaluation demonstrations")
-    parser.add_argument("--out", default=str(benchmark.PACKAGE_DIR), help="benchmark folder to (re)write")
+    parser.add_argument("--out", default=str(bm.PACKAGE_DIR), help="benchmark folder to (re)write")
     args = parser.parse_args(argv)
     try:
-        bench = benchmark.build(Path(args.data), Path(args.out))
+        bench = build(Path(args.data), Path(args.out))
     except (tj.TrajectoryError, ValueError) as e:
         parser.exit(2, f"error: {e}\n")
     print(funnel_markdown(bench["funnel"], bench["vision_tasks"]))

@@ -20,6 +20,7 @@ their own handles).
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,6 +28,7 @@ import numpy as np
 import torch
 
 from egr_ms import layout
+from egr_ms.choices import choice_error
 from egr_ms.demos import trajectory as tj
 
 SKILL_INDEX = {"NAV": 0, "MAN": 1}
@@ -72,40 +74,72 @@ class Episode:
         return len(self.actions)
 
 
-def find_episodes(root: str | os.PathLike, tasks: list[str] | None = None,
-                  seeds: range | set[int] | None = None) -> list[tuple[str, int, Path]]:
-    """(task, seed, json path) of every finished episode under ``root``, filtered by task and seed."""
-    from egr_ms.envs import check_task_id
+@dataclass
+class EpisodeActions:
+    """An episode's action labels and segment list only (no images, no proprio): what Suite 1's constant baseline
+    reads (``eval.baselines``)."""
 
+    task: str
+    seed: int
+    actions: np.ndarray  # (T, 12)
+    segments: list[dict]
+
+
+def find_episodes(root: str | os.PathLike, tasks: Sequence[str] | None = None,
+                  seeds: range | set[int] | None = None) -> list[tuple[str, int, Path]]:
+    """(task, seed, json path) of every finished episode under ``root``, filtered by task and seed.
+
+    Task ids are checked against the task folders ``root`` holds (no simulator needed to know them)."""
     root = Path(root)
     if not root.is_dir():
         raise tj.TrajectoryError(f"no demonstration folder {root}; collect one with `python -m egr_ms.collect`")
+    task_dirs = sorted(p for p in root.iterdir() if p.is_dir())
+    held = [p.name for p in task_dirs]
+    asked = f"for tasks {list(tasks) if tasks else 'all'}{'' if seeds is None else f' and seeds {seeds}'}"
     for t in tasks or []:
-        check_task_id(t)
+        if t not in held:
+            why = choice_error("task", t, held) if held else f"it holds no task folders ({t} asked for)"
+            raise tj.TrajectoryError(f"no episodes under {root} {asked}: {why}")
     out = []
-    for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
+    for task_dir in task_dirs:
         if tasks is not None and task_dir.name not in tasks:
             continue
         out += [(task_dir.name, s, tj.episode_paths(task_dir, s)[1]) for s in tj.list_episodes(task_dir)
                 if seeds is None or s in seeds]
     if not out:
-        raise tj.TrajectoryError(f"no episodes under {root} for tasks {tasks or 'all'}"
-                                 f"{'' if seeds is None else f' and seeds {seeds}'}")
+        raise tj.TrajectoryError(f"no episodes under {root} {asked}")
     return out
+
+
+def read_episode_meta(task: str, seed: int, json_path: Path) -> dict:
+    """The episode's entry of its checked JSON (``trajectory.read_meta``), which must be an episode of ``task``."""
+    meta = tj.read_meta(json_path)
+    if meta["env_info"]["env_id"] != task:
+        raise tj.TrajectoryError(f"{json_path} is an episode of {meta['env_info']['env_id']}, found under {task}/")
+    return meta["episodes"][0]
 
 
 def load_episode(task: str, seed: int, json_path: Path) -> Episode:
     """Read an episode's metadata and small per-frame arrays (not its images)."""
-    meta = tj.read_meta(json_path)
-    if meta["env_info"]["env_id"] != task:
-        raise tj.TrajectoryError(f"{json_path} is an episode of {meta['env_info']['env_id']}, found under {task}/")
-    ep = meta["episodes"][0]
+    ep = read_episode_meta(task, seed, json_path)
     g = tj.open_h5(json_path.with_suffix(".h5"), seed)
     try:
         agent = tj.read_tree(g["obs/agent"])
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
                        segments=ep["segments"], actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(),
                        evidence=g["evidence"][:], gate=g["gate"][:], segment=g["segment"][:])
+    except KeyError as e:
+        raise tj.TrajectoryError(f"{json_path.with_suffix('.h5')} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
+    finally:
+        g.file.close()
+
+
+def load_actions(task: str, seed: int, json_path: Path) -> EpisodeActions:
+    """Read an episode's action labels (``trajectory.label_key``) and segments only: fast, no images or proprio."""
+    ep = read_episode_meta(task, seed, json_path)
+    g = tj.open_h5(json_path.with_suffix(".h5"), seed)
+    try:
+        return EpisodeActions(task, seed, g[tj.label_key(g)][:], ep["segments"])
     except KeyError as e:
         raise tj.TrajectoryError(f"{json_path.with_suffix('.h5')} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
     finally:
@@ -119,7 +153,7 @@ class DemoDataset(torch.utils.data.Dataset):
     with ``cache_images()``).
     """
 
-    def __init__(self, root: str | os.PathLike, horizon: int = 16, tasks: list[str] | None = None,
+    def __init__(self, root: str | os.PathLike, horizon: int = 16, tasks: Sequence[str] | None = None,
                  seeds: range | set[int] | None = None, sensors: tuple[str, ...] = layout.SENSORS,
                  cache_images: bool = False):
         unknown = [s for s in sensors if s not in layout.SENSORS]

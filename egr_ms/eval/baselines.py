@@ -8,22 +8,21 @@ segment of that type reaches (every one shorter than h + 1 frames) falls back to
 entries. The first H rows of the constant for a longer chunk are the constant for chunk H (a step's mean does not
 depend on the chunk, and the fallback only averages steps that do have entries), so one table serves every policy.
 
-Pure numpy / torch on the episode index (``demos.dataset.Episode`` or ``load_segment_actions``' lighter records):
-no simulator import, so a reader of the demos can use it without ManiSkill.
+Pure numpy / torch on the episode index (``demos.dataset.Episode`` or ``demos.dataset.load_actions``' lighter
+``EpisodeActions``): no simulator import, so a reader of the demos can use it without ManiSkill.
 """
 
 from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass
-from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 import torch
 
 from egr_ms.demos import trajectory as tj
+from egr_ms.demos.dataset import find_episodes, load_actions
 
 ConstKey = tuple[str, str]  # (task, segment name)
 
@@ -36,20 +35,11 @@ class SegmentedEpisode(Protocol):
     segments: list[dict]  # each with name, start, end (actions start..end-1)
 
 
-@dataclass
-class SegmentActions:
-    """An episode's actions and segment list only: all the constant baseline needs (no images, no proprio)."""
-
-    task: str
-    seed: int
-    actions: np.ndarray
-    segments: list[dict]
-
-
 def constant_chunks(episodes: Iterable[SegmentedEpisode], chunk: int) -> dict[ConstKey, torch.Tensor]:
     """{(task, segment name): (chunk, A) float32} the per-step mean chunk over the episodes' segment frames.
 
-    >>> ep = SegmentActions("T", 0, np.array([[1.0], [3.0], [5.0], [7.0]]),
+    >>> from egr_ms.demos.dataset import EpisodeActions
+    >>> ep = EpisodeActions("T", 0, np.array([[1.0], [3.0], [5.0], [7.0]]),
     ...                     [dict(name="a", start=0, end=2), dict(name="b", start=2, end=4)])
     >>> c = constant_chunks([ep], chunk=3)
     >>> c["T", "a"][:, 0].tolist()  # step 0: mean(1, 3); step 1: 3 (frame 1's would be 5, past the end); fallback
@@ -87,41 +77,15 @@ def constant_chunks(episodes: Iterable[SegmentedEpisode], chunk: int) -> dict[Co
     return out
 
 
-def load_segment_actions(root: str | os.PathLike, tasks: Sequence[str] | None = None) -> list[SegmentActions]:
-    """Actions and segments of every finished episode under ``root`` (a collection folder: one sub-folder per
-    task), optionally only ``tasks``. Reads the action labels (``trajectory.label_key``) and the JSON only, so it
-    is fast and imports no simulator. A folder without episodes is an error (``TrajectoryError``) that names it."""
-    root = Path(root)
-    if not root.is_dir():
-        raise tj.TrajectoryError(f"no demonstration folder {root} (the training demos for the constant baseline)")
-    out = []
-    for task_dir in sorted(p for p in root.iterdir() if p.is_dir()):
-        if tasks is not None and task_dir.name not in tasks:
-            continue
-        for seed in tj.list_episodes(task_dir):
-            h5_path, json_path = tj.episode_paths(task_dir, seed)
-            meta = tj.read_meta(json_path)
-            if meta["env_info"]["env_id"] != task_dir.name:
-                raise tj.TrajectoryError(f"{json_path} is an episode of {meta['env_info']['env_id']}, found under "
-                                         f"{task_dir.name}/")
-            g = tj.open_h5(h5_path, seed)
-            try:
-                actions = g[tj.label_key(g)][:]
-            except KeyError as e:
-                raise tj.TrajectoryError(f"{h5_path} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
-            finally:
-                g.file.close()
-            out.append(SegmentActions(task_dir.name, seed, actions, meta["episodes"][0]["segments"]))
-    if not out:
-        raise tj.TrajectoryError(f"no episodes under {root} for tasks {list(tasks) if tasks is not None else 'all'}"
-                                 " (the training demos for the constant baseline)")
-    return out
-
-
 def train_constants(root: str | os.PathLike, chunk: int, tasks: Sequence[str] | None = None
                     ) -> dict[ConstKey, torch.Tensor]:
-    """``constant_chunks`` of the training demos under ``root`` (what Suite 1 takes as ``const``)."""
-    return constant_chunks(load_segment_actions(root, tasks), chunk)
+    """``constant_chunks`` of the training demos under ``root`` (what Suite 1 takes as ``const``), read with
+    ``demos.dataset.load_actions`` (the labels and segments only); a clear ``TrajectoryError`` without episodes."""
+    try:
+        episodes = [load_actions(*e) for e in find_episodes(root, tasks)]
+    except tj.TrajectoryError as e:
+        raise tj.TrajectoryError(f"{e} (the training demos for the constant baseline)") from e
+    return constant_chunks(episodes, chunk)
 
 
 def const_chunk(const: Mapping[ConstKey, torch.Tensor], task: str, name: str, chunk: int) -> torch.Tensor | None:

@@ -40,7 +40,6 @@ import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.benchmark import restore
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
 
@@ -158,6 +157,8 @@ class TrialEnv(gym.Env):
             return self._obs, {}
         seg = spec.segment
         u = self._env = self._task_env(seg.task)
+        from egr_ms.envs import restore
+
         restore(u, seg)  # a rebuilt scene (module docstring)
         if spec.distractor_seed is not None:
             where, camera, count = spec.distractors

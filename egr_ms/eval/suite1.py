@@ -22,7 +22,7 @@ the training demos' segments of that task and name: what a policy that ignored i
 output. ``mse_const`` is null when no training demos were given or they hold no such segment.
 
 Observations o_t: the demo's frames, reproduced by replaying ``seg.actions`` from the snapshot in a rebuilt scene
-(``demos.benchmark.restore``), so nothing but the snapshot is stored. o_t^corrupt: the same frames with the regime's
+(``envs.restore``), so nothing but the snapshot is stored. o_t^corrupt: the same frames with the regime's
 sensors blacked out (one draw per frame and sensor, generator seeded by (segment, regime)); for RealDistractor a
 second replay with the distractors placed after the restore (seed ``regimes.distractor_seed(segment)``).
 
@@ -45,7 +45,6 @@ import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.demos.benchmark import restore
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.baselines import ConstKey, const_chunk
 from egr_ms.eval.policies import Policy, float_views, predict_rows
@@ -60,6 +59,7 @@ def replay_frames(env, seg, distractor_seed: int | None = None) -> dict:
     Returns ``images`` {sensor: uint8 (L, H, W, 3)}, ``state`` (L, 33) raw proprio and ``instruction``.
     """
     from egr_ms.demos.dataset import state_vector
+    from egr_ms.envs import restore
 
     restore(env, seg)
     if distractor_seed is not None:
