@@ -119,7 +119,7 @@ def bench_eval(trials: int = 4) -> dict:
     from egr_ms.demos.benchmark import load_benchmark
     from egr_ms.eval.policies import ENV_IMAGE_SIZES, load_policies, untrained_checkpoint
     from egr_ms.eval.rollout import make_trial_vector
-    from egr_ms.eval.suite2 import Suite2Config, _run_policy
+    from egr_ms.eval.suite2 import Suite2Config, run_policy
 
     torch.set_num_threads(1)
     segs = [s for s in load_benchmark(kinds=("MAN",)) if s.task == "EGR-TidyBlock-v0"][:2]
@@ -131,10 +131,10 @@ def bench_eval(trials: int = 4) -> dict:
             cfg = Suite2Config(trials=trials, num_envs=n, vector=vector)
             venv = make_trial_vector(n, 8, ENV_IMAGE_SIZES, vector)
             try:
-                list(_run_policy(pol, [(segs[0], "Clean", 1000 + i) for i in range(n)], venv, 8, cfg, Path(tmp)))
+                list(run_policy(pol, [(segs[0], "Clean", 1000 + i) for i in range(n)], venv, 8, cfg, Path(tmp)))
                 todo = [(s, "Clean", k) for s in segs for k in range(trials)]
                 t0 = time.perf_counter()
-                recs = list(_run_policy(pol, todo, venv, 8, cfg, Path(tmp)))
+                recs = list(run_policy(pol, todo, venv, 8, cfg, Path(tmp)))
                 wall = time.perf_counter() - t0
             finally:
                 venv.close()

@@ -114,7 +114,7 @@ def _panels(records: list[dict], skip_clean: bool) -> list[tuple[str, str]]:
             and not (skip_clean and g == "Clean")]
 
 
-def _by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str], dict[str, dict[str, list[dict]]]]:
+def by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str], dict[str, dict[str, list[dict]]]]:
     """Methods of a panel (a kind or a phase of MAN, ``GROUPS``) and {method: {segment: [records]}} restricted to
     the segments every method has."""
     cell: dict[str, dict[str, list[dict]]] = defaultdict(lambda: defaultdict(list))
@@ -134,7 +134,7 @@ def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
     """Rows of the Suite 1 table and of its Wilcoxon table (EGR vs each other method on per-segment Delta)."""
     rows, sig = [], []
     for kind, regime in _panels(records, skip_clean=True):
-        methods, cell = _by_segment(records, kind, regime)
+        methods, cell = by_segment(records, kind, regime)
         segs = {m: list(cell[m]) for m in methods}
         if not segs[methods[0]]:
             continue
@@ -177,7 +177,7 @@ def suite1_const_rows(records: list[dict]) -> list[dict]:
     for kind, regime in _panels(records, skip_clean=False):
         if regime != "Clean":
             continue
-        methods, cell = _by_segment(records, kind, regime)
+        methods, cell = by_segment(records, kind, regime)
         for m in methods:
             recs = [rs[0] for rs in cell[m].values()]
             if not recs:
@@ -196,7 +196,7 @@ def suite1_const_rows(records: list[dict]) -> list[dict]:
 S2_HEADER = ["Condition", "Method", "n_seg", "SR %", "pooled", "Wilson 95% CI", "EC %", "Dist (m)"]
 
 
-def _segment_values(recs: dict[str, list[dict]], metric: str) -> np.ndarray:
+def segment_values(recs: dict[str, list[dict]], metric: str) -> np.ndarray:
     """Per-segment values: SR and EC in % of the segment's trials, Dist the mean of per-trial minimum distances."""
     if metric == "dist":
         return np.array([np.mean([r["dist"] for r in rs]) for rs in recs.values()])
@@ -215,13 +215,13 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
     rows, wil, fish = [], [], []
     bars: dict[str, dict] = defaultdict(lambda: {"regimes": [], "cells": {}})
     for kind, regime in _panels(records, skip_clean=False):
-        methods, cell = _by_segment(records, kind, regime)
+        methods, cell = by_segment(records, kind, regime)
         if not cell[methods[0]]:
             continue
         metrics = ("sr",) if kind == "NAV" else ("sr", "ec", "dist")
         in_bars = kind in KINDS  # the charts show the kinds; the MAN phases are table rows
         key = {"sr": "success", "ec": "ec", "dist": "dist"}
-        vals = {(m, k): _segment_values(cell[m], key[k]) for m in methods for k in metrics}
+        vals = {(m, k): segment_values(cell[m], key[k]) for m in methods for k in metrics}
         texts, means = {}, {}
         for m in methods:
             for k in metrics:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from egr_ms.eval import stats, tables
-from egr_ms.eval.report import _by_segment, _segment_values, load_records, method_order
+from egr_ms.eval.report import by_segment, load_records, method_order, segment_values
 
 # paper Table 1 (Suite 1 Ratio %) and Table 2 (Suite 2 SR %), per (kind, regime) and method
 PAPER_SUITE1 = {("NAV", "SingleUseful"): {"vanilla": 31.4, "moddrop": 37.4, "egr": 15.8},
@@ -41,7 +41,7 @@ USELESS_CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful")  # only sensors 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
     """Per method: Ratio % (of the means), segments n, and the one-sided Wilcoxon p that corrupting raises the
     per-segment MSE (Delta > 0)."""
-    methods, cell = _by_segment(records, kind, regime)
+    methods, cell = by_segment(records, kind, regime)
     out = {}
     for m in methods:
         if cell[m]:
@@ -53,8 +53,8 @@ def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tupl
 
 
 def _suite2_sr(records: list[dict], kind: str, regime: str) -> tuple[dict[str, np.ndarray], int]:
-    methods, cell = _by_segment(records, kind, regime)
-    vals = {m: _segment_values(cell[m], "success") for m in methods if cell[m]}
+    methods, cell = by_segment(records, kind, regime)
+    vals = {m: segment_values(cell[m], "success") for m in methods if cell[m]}
     trials = sum(len(rs) for rs in next(iter(cell.values())).values()) if cell else 0
     return vals, trials
 
@@ -106,11 +106,11 @@ def _verdict(ok: bool | str | None) -> str:
 def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float] | None:
     """Vanilla's Suite 2 SR change from Clean to ``regime`` (points, mean over the segments run in both), the
     segment count and the one-sided paired Wilcoxon p that the regime lowers the per-segment SR; None if unrun."""
-    per = {reg: _by_segment(records, kind, reg)[1].get("vanilla", {}) for reg in ("Clean", regime)}
+    per = {reg: by_segment(records, kind, reg)[1].get("vanilla", {}) for reg in ("Clean", regime)}
     common = sorted(set(per["Clean"]) & set(per[regime]))
     if not common:
         return None
-    clean, corrupt = (_segment_values({s: per[reg][s] for s in common}, "success") for reg in ("Clean", regime))
+    clean, corrupt = (segment_values({s: per[reg][s] for s in common}, "success") for reg in ("Clean", regime))
     return float(corrupt.mean() - clean.mean()), len(common), stats.wilcoxon_one_sided(corrupt, clean, "less").pvalue
 
 

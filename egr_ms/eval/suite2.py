@@ -1,6 +1,6 @@
 """Suite 2: closed-loop rollouts of every (segment, regime) pair, ``trials`` times per checkpoint (paper Sec. 4.2).
 
-A trial restores the segment's snapshot in a rebuilt scene (``demos.benchmark.restore``), places distractors for
+A trial restores the segment's snapshot in a rebuilt scene (``envs.restore``), places distractors for
 RealDistractor, then alternates: the policy sees the current frame, with the regime's sensors blacked out by the
 evaluation operator (a fresh draw per frame and sensor), predicts a chunk of H actions, and the env executes the
 first ``stride`` of them (default H / 2: 8 of the quick profile's 16, 16 of the paper's 32, pi0.5's practice of
@@ -146,7 +146,7 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                 venv, venv_stride = make_trial_vector(cfg.num_envs, stride, ENV_IMAGE_SIZES, cfg.vector,
                                                       cfg.max_task_envs), stride
             bar = tqdm(total=len(todo), desc=f"suite 2 {pol.name}", unit="trial", disable=not progress)
-            for rec in _run_policy(pol, todo, venv, stride, cfg, out):
+            for rec in run_policy(pol, todo, venv, stride, cfg, out):
                 results.append(rec)
                 written.append(rec)
                 bar.update(1)
@@ -157,7 +157,7 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     return written
 
 
-def _run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, out: Path):
+def run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, out: Path):
     """Yield one record per finished trial of ``todo`` ((segment, regime, trial) triples) for one policy."""
     n = venv.num_envs
     queue, slots = deque(todo), [None] * n
