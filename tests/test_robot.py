@@ -6,7 +6,7 @@ import pytest
 import torch
 
 import egr_ms.envs  # noqa: F401
-from egr_ms import layout
+from egr_ms import layout, sensors
 from egr_ms.envs.robot_urdf import TORSO_JOINT, arm_joint_names
 from egr_ms.envs.scripted import servo_pad
 from egr_ms.envs.touch_task import PRESS
@@ -67,6 +67,16 @@ def test_every_sensor_renders_with_sensible_segmentation(env):
     tac = obs["sensor_data"][layout.TACTILE]
     assert tac["rgb"].shape == (1, 32, 32, 3)
     assert not bool(obs["extra"]["tactile_contact"][0])
+
+
+def test_the_sensor_registry_sets_every_sensors_size_and_mount(env):
+    obs, _ = env.reset(seed=0)
+    agent = env.unwrapped.agent
+    configs = {c.uid: c for c in agent._sensor_configs}
+    assert list(configs) == [s.name for s in sensors.SENSORS] == list(layout.SENSORS)
+    for s in sensors.SENSORS:
+        assert tuple(obs["sensor_data"][s.name]["rgb"].shape[1:3]) == s.size, s.name
+        assert configs[s.name].entity_uid == s.mount and s.mount in agent.robot.links_map, s.name
 
 
 def test_base_moves_in_the_commanded_direction(env):

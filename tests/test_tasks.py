@@ -94,3 +94,33 @@ def test_distractors_appear_in_the_chosen_camera_and_park_on_reset(env):
         u.place_distractors("ceiling")
     with pytest.raises(ValueError, match="unknown camera 'wrist'"):
         u.place_distractors("camera", camera="wrist")
+
+
+def test_the_task_registry_is_derived_from_the_task_classes():
+    from gymnasium.envs.registration import registry
+    from mani_skill.utils.registration import REGISTERED_ENVS, register_env
+
+    from egr_ms.demos.experts import expert_class
+    from egr_ms.envs import tasks
+    from egr_ms.envs.touch_task import SlideToFeatureTask
+
+    assert tasks.TASK_IDS == ("EGR-TidyBlock-v0", "EGR-PushBlock-v0", "EGR-ShelfReach-v0", "EGR-PressButton-v0",
+                              "EGR-CrossRoom-v0", "EGR-FetchDeliver-v0", "EGR-BoardCrack-v0", "EGR-RodCode-v0")
+    assert tasks.TOUCH_TASK_IDS == ("EGR-BoardCrack-v0", "EGR-RodCode-v0")
+    assert tasks.segment_kind("EGR-RodCode-v0", "MAN") == "touch" and tasks.segment_kind("EGR-PushBlock-v0",
+                                                                                          "NAV") == "NAV"
+    assert {expert_class(t).__name__ for t in tasks.TOUCH_TASK_IDS} == {"SlideToFeatureExpert"}
+    with pytest.raises(ValueError, match="unknown task 'EGR-RodCod-v0' \\(did you mean 'EGR-RodCode-v0'\\?\\)"):
+        tasks.segment_kind("EGR-RodCod-v0", "MAN")
+    # a new task class joins the registry by being registered (removed again afterwards)
+    uid = "EGR-ToyTouch-v0"
+    try:
+        @register_env(uid, max_episode_steps=10)
+        class ToyTouch(SlideToFeatureTask):
+            TACTILE_TASK = "board_crack"
+
+        found = tasks.registered_tasks()
+        assert found[uid] is ToyTouch and found[uid].TOUCH and list(found)[:-1] == list(tasks.TASK_IDS)
+    finally:
+        REGISTERED_ENVS.pop(uid, None)
+        registry.pop(uid, None)

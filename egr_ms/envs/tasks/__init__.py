@@ -18,7 +18,7 @@ from egr_ms.envs.task_base import SegmentedTask
 
 
 def registered_tasks() -> dict[str, type[SegmentedTask]]:
-    """Every registered task, env id -> class, in registration order (a task registered later counts too)."""
+    """Every task registered so far, env id -> class, in registration order."""
     return {uid: spec.cls for uid, spec in REGISTERED_ENVS.items()
             if isinstance(spec.cls, type) and issubclass(spec.cls, SegmentedTask)}
 
@@ -30,8 +30,7 @@ TOUCH_TASK_IDS: tuple[str, ...] = tuple(t for t, cls in TASKS.items() if cls.TOU
 
 def is_touch_task(task_id: str) -> bool:
     """Whether ``task_id``'s class declares it a touch task (``TOUCH``); a did-you-mean error for unknown ids."""
-    tasks = registered_tasks()
-    return tasks[check_choice("task", task_id, tasks)].TOUCH
+    return TASKS[check_choice("task", task_id, TASKS)].TOUCH
 
 
 def segment_kind(task_id: str, skill: str) -> str:
