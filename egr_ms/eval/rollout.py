@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from egr_ms import layout
+from egr_ms import layout, sensors
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
 
@@ -52,7 +52,8 @@ class TrialSpec:
     regime: str
     trial: int
     distractor_seed: int | None = None  # RealDistractor: place_distractors(seed=...) after the restore
-    distractors: tuple[str, str, int] = ("camera", "head", 2)  # (where, camera, count), regimes.DISTRACTORS
+    # (where, camera, count), as regimes.DISTRACTORS: on the head camera's view
+    distractors: tuple[str, str, int] = ("camera", sensors.names(role="head")[0], 2)
 
 
 @contextlib.contextmanager
