@@ -42,8 +42,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from egr_ms import layout
-from egr_ms.demos.benchmark import restore
+from egr_ms import layout, sensors
 from egr_ms.envs.room import wrap_angle
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
@@ -57,7 +56,8 @@ class TrialSpec:
     regime: str
     trial: int
     distractor_seed: int | None = None  # RealDistractor: place_distractors(seed=...) after the restore
-    distractors: tuple[str, str, int] = ("camera", "head", 2)  # (where, camera, count), regimes.DISTRACTORS
+    # (where, camera, count), as regimes.DISTRACTORS: on the head camera's view
+    distractors: tuple[str, str, int] = ("camera", sensors.names(role="head")[0], 2)
 
 
 @contextlib.contextmanager
@@ -168,6 +168,8 @@ class TrialEnv(gym.Env):
             return self._obs, {}
         seg = spec.segment
         u = self._env = self._task_env(seg.task)
+        from egr_ms.envs import restore
+
         restore(u, seg)  # a rebuilt scene (module docstring)
         if spec.distractor_seed is not None:
             where, camera, count = spec.distractors
