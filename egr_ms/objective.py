@@ -25,6 +25,9 @@ Choices where the paper is not explicit:
   which removes the evidence's choice of sensor; ``method="augment"`` applies C_m to each (sample, sensor) with
   probability ``augment_p`` as plain augmentation of the flow loss, without consistency terms.
 
+Each method's loss is its own function (``vanilla_loss``, ``moddrop_loss``, ``augment_loss``, ``egr_loss``) over
+the shared clean pass ``flow_pass``; ``egr_ms.methods`` registers them by name and ``training_loss`` dispatches.
+
 Efficiency, none of which changes the value of the loss (tests compare against the unskipped computation):
 the clean pass's velocity is both L_flow's prediction and the consistency target; rows whose weight (gate
 included) is zero run no corrupted pass; L_inv's and L_suff's corrupted rows are stacked on the batch dimension
@@ -42,9 +45,10 @@ from dataclasses import dataclass, field
 import torch
 
 from egr_ms.corruption import corrupt_sensors, training_erasure
+from egr_ms.methods import trainable, trainable_names
 from egr_ms.policy import FlowPolicy, flow_target, images_to_float, interpolate, masked_mse, randn, sample_time
 
-METHODS = ("vanilla", "moddrop", "egr", "augment")
+METHODS = trainable_names()  # the built-in training methods; the registry (egr_ms.methods) has any added later
 ESTIMATORS = ("is", "full")
 GATINGS = ("evidence", "uniform")
 
@@ -228,10 +232,128 @@ def extra_flow_loss(policy: FlowPolicy, prefix, actions: torch.Tensor, amask: to
     return masked_mse(v, flow_target(a, noise), amask[rows])
 
 
+@dataclass
+class FlowPass:
+    """The clean pass of a training step: L_flow's prediction, which every method's extra terms start from."""
+
+    images: dict[str, torch.Tensor]  # {sensor: float (B, 3, H, W)}, the views encoded (a method may corrupt them)
+    tokens: dict[str, torch.Tensor]  # {sensor: (B, N_m, D)} their sensor tokens (before any dropping)
+    prefix: object  # policy.embed_prefix's output, reused by extra flow draws
+    noise: torch.Tensor  # (B, H, A)
+    t: torch.Tensor  # (B,) flow time
+    x_t: torch.Tensor  # (B, H, A) the noisy actions
+    v: torch.Tensor  # (B, H, A) the predicted velocity
+    l_flow: torch.Tensor  # () the flow-matching loss of v
+
+
+@dataclass
+class MethodLoss:
+    """What a method's loss returns: its clean pass, the weighted extra terms added to L_flow in order, and metrics
+    (e.g. L_inv) that override ``training_loss``'s defaults."""
+
+    flow: FlowPass
+    terms: list[torch.Tensor] = field(default_factory=list)  # each a () tensor, already weighted (lambda * L)
+    metrics: dict[str, float] = field(default_factory=dict)
+
+
+def flow_pass(policy: FlowPolicy, batch: Mapping, g: torch.Generator,
+              corrupt_images: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None,
+              drop_tokens: Callable[[dict[str, torch.Tensor]], dict[str, torch.Tensor]] | None = None) -> FlowPass:
+    """The flow-matching pass on a batch: draw noise and time (in that order, from ``g``), then optionally corrupt
+    the float images (``corrupt_images``) before encoding and replace sensor tokens (``drop_tokens``) before the
+    prefix. The hooks run after the noise and time draws, so the methods share those draws for a seed."""
+    actions, amask = batch["actions"], batch["action_mask"]
+    b, dev = actions.shape[0], actions.device
+    noise = randn(actions.shape, g, dev)
+    t = sample_time(b, g, dev)
+    x_t = interpolate(actions, noise, t)
+    images = images_to_float(batch["images"])
+    if corrupt_images is not None:
+        images = corrupt_images(images)
+    tokens = policy.embed_sensors(images)
+    prefix_tokens = tokens if drop_tokens is None else drop_tokens(tokens)
+    prefix = policy.embed_prefix(prefix_tokens, batch.get("image_mask"), batch["lang_tokens"], batch["lang_mask"],
+                                 batch["state"])
+    v = policy.velocity(prefix, x_t, t)
+    return FlowPass(images, tokens, prefix, noise, t, x_t, v, masked_mse(v, flow_target(actions, noise), amask))
+
+
+# --- the built-in methods' losses (registered in egr_ms.methods) ---------------------------------------------
+
+
+def vanilla_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, **_) -> MethodLoss:
+    """The flow-matching loss alone."""
+    return MethodLoss(flow_pass(policy, batch, g))
+
+
+def augment_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, **_) -> MethodLoss:
+    """The flow loss on inputs where each (sample, sensor) is corrupted by C_m with probability ``augment_p``."""
+    sensors = policy.cfg.sensors
+
+    def corrupt(images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        b, dev = batch["actions"].shape[0], batch["actions"].device
+        pick = sample_sensor_subset(b, len(sensors), cfg.augment_p, g, dev)
+        return corrupt_sensors(images, pick, sensors, training_erasure, g)
+
+    return MethodLoss(flow_pass(policy, batch, g, corrupt_images=corrupt))
+
+
+def moddrop_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, **_) -> MethodLoss:
+    """The flow loss with each (sample, sensor)'s tokens replaced by its mask token with probability ``moddrop.p``."""
+    def drop(tokens: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+        b, dev = batch["actions"].shape[0], batch["actions"].device
+        return policy.drop_sensor_tokens(tokens, sample_sensor_subset(b, len(policy.cfg.sensors), cfg.moddrop.p, g,
+                                                                      dev))
+
+    return MethodLoss(flow_pass(policy, batch, g, drop_tokens=drop))
+
+
+def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, *, skip_zero: bool = True,
+             reencode_all: bool = False) -> MethodLoss:
+    """L_flow + lambda_inv L_inv + lambda_suff L_suff (module docstring); ``skip_zero`` and ``reencode_all`` as in
+    ``training_loss``."""
+    sensors, amask = policy.cfg.sensors, batch["action_mask"]
+    if batch["evidence"].shape[1] != len(sensors):
+        raise ValueError(f"evidence has {batch['evidence'].shape[1]} columns for sensors {sensors}")
+    f = flow_pass(policy, batch, g)
+    b, dev = amask.shape[0], amask.device
+    target = f.v.detach() if cfg.detach_clean else f.v
+    w_inv, w_suff = regulariser_weights(batch["evidence"], batch["gate"], cfg)
+    terms = {"inv": (w_inv, cfg.lambda_inv), "suff": (w_suff, cfg.lambda_suff)}
+    pairs, corrupted = {}, []
+    for name, (w, _) in terms.items():  # draws in a fixed order: inv's C_m and m*, then suff's
+        corrupted.append({s: training_erasure(f.images[s], g) for s in sensors})  # one draw per (sample, sensor)
+        pairs[name] = sampled_pairs(w, g, skip_zero) if cfg.estimator == "is" else all_pairs(w, skip_zero)
+    metrics = {}
+    # One corrupted pass for both terms: their rows stacked, each taking its own term's corrupted images.
+    rows = torch.cat([p[0] for p in pairs.values()])
+    losses = torch.zeros(0, dtype=f.v.dtype, device=dev)
+    if rows.numel():
+        patterns = []
+        for name, (_, m, _) in pairs.items():
+            hit = torch.nn.functional.one_hot(m, len(sensors)).bool()  # (K, M): corrupt m only (inv) ...
+            patterns.append(~hit if name == "suff" else hit)  # ... or every sensor but m (suff)
+        source = torch.cat([pairs["inv"][0], pairs["suff"][0] + b])
+        stacked = {s: torch.cat([c[s] for c in corrupted]) for s in sensors}
+        v = corrupted_velocity(policy, batch, f.tokens, stacked, torch.cat(patterns), rows, f.x_t, f.t, reencode_all,
+                               f.images, source)
+        losses = masked_mse(v, target[rows], amask[rows], per_sample=True)
+        metrics["corrupted_passes"], metrics["corrupted_rows"] = 1, rows.numel()
+    split = losses.split([p[0].numel() for p in pairs.values()])
+    weighted = []
+    for (name, (w, lam)), (r, _, coef), part in zip(terms.items(), pairs.values(), split, strict=True):
+        term = pair_sum(b, r, coef, part).mean()
+        weighted.append(lam * term)
+        metrics[f"L_{name}"] = term.item()
+        metrics[f"{name}_active"] = (w > 0).float().mean().item()
+    metrics["gate_frac"] = batch["gate"].float().mean().item()
+    return MethodLoss(f, weighted, metrics)
+
+
 def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: EGRConfig | None = None,
                   generator: torch.Generator | None = None, *, skip_zero: bool = True,
                   reencode_all: bool = False, flow_samples: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
-    """Loss of one collated batch for ``method`` in METHODS; returns (loss, metrics).
+    """Loss of one collated batch for ``method``, a trainable method of ``egr_ms.methods``; returns (loss, metrics).
 
     batch: images {sensor: uint8 (B, H, W, 3)}, state (B, S), lang_tokens (B, L) long, lang_mask (B, L) bool,
     actions (B, H, A) and state already normalised, action_mask (B, H) bool, evidence (B, M) in sensor order,
@@ -244,66 +366,21 @@ def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: EGRConfi
     ``flow_samples`` K > 1 averages L_flow over K (noise, time) draws per sample against the one prefix (the
     consistency terms use the first draw). The extra draws come after every other draw, so K = 1 is unchanged.
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose from {', '.join(METHODS)}")
+    loss_fn = trainable(method).resolve_loss()
     cfg = cfg or EGRConfig()
     if generator is None:  # the corruption operators need an explicit generator: seed one from the global RNG
         generator = torch.Generator().manual_seed(int(torch.randint(2**62, ()).item()))
-    g, sensors = generator, policy.cfg.sensors
-    actions, amask = batch["actions"], batch["action_mask"]
-    b, dev = actions.shape[0], actions.device
-    noise = randn(actions.shape, g, dev)
-    t = sample_time(b, g, dev)
-    x_t = interpolate(actions, noise, t)
-    images = images_to_float(batch["images"])
-    if method == "augment":
-        pick = sample_sensor_subset(b, len(sensors), cfg.augment_p, g, dev)
-        images = corrupt_sensors(images, pick, sensors, training_erasure, g)
-    tokens = policy.embed_sensors(images)
-    prefix_tokens = tokens
-    if method == "moddrop":
-        prefix_tokens = policy.drop_sensor_tokens(tokens, sample_sensor_subset(b, len(sensors), cfg.moddrop.p, g, dev))
-    prefix = policy.embed_prefix(prefix_tokens, batch.get("image_mask"), batch["lang_tokens"], batch["lang_mask"],
-                                 batch["state"])
-    v_clean = policy.velocity(prefix, x_t, t)
-    l_flow = masked_mse(v_clean, flow_target(actions, noise), amask)
-    metrics = {"L_flow": l_flow.item(), "L_inv": 0.0, "L_suff": 0.0, "corrupted_passes": 0, "corrupted_rows": 0}
-    loss = l_flow
-    if method == "egr":
-        if batch["evidence"].shape[1] != len(sensors):
-            raise ValueError(f"evidence has {batch['evidence'].shape[1]} columns for sensors {sensors}")
-        target = v_clean.detach() if cfg.detach_clean else v_clean
-        w_inv, w_suff = regulariser_weights(batch["evidence"], batch["gate"], cfg)
-        terms = {"inv": (w_inv, cfg.lambda_inv), "suff": (w_suff, cfg.lambda_suff)}
-        pairs, corrupted = {}, []
-        for name, (w, _) in terms.items():  # draws in a fixed order: inv's C_m and m*, then suff's
-            corrupted.append({s: training_erasure(images[s], g) for s in sensors})  # one draw per (sample, sensor)
-            pairs[name] = sampled_pairs(w, g, skip_zero) if cfg.estimator == "is" else all_pairs(w, skip_zero)
-        # One corrupted pass for both terms: their rows stacked, each taking its own term's corrupted images.
-        rows = torch.cat([p[0] for p in pairs.values()])
-        losses = torch.zeros(0, dtype=v_clean.dtype, device=dev)
-        if rows.numel():
-            patterns = []
-            for name, (_, m, _) in pairs.items():
-                hit = torch.nn.functional.one_hot(m, len(sensors)).bool()  # (K, M): corrupt m only (inv) ...
-                patterns.append(~hit if name == "suff" else hit)  # ... or every sensor but m (suff)
-            source = torch.cat([pairs["inv"][0], pairs["suff"][0] + b])
-            stacked = {s: torch.cat([c[s] for c in corrupted]) for s in sensors}
-            v = corrupted_velocity(policy, batch, tokens, stacked, torch.cat(patterns), rows, x_t, t, reencode_all,
-                                   images, source)
-            losses = masked_mse(v, target[rows], amask[rows], per_sample=True)
-            metrics["corrupted_passes"], metrics["corrupted_rows"] = 1, rows.numel()
-        split = losses.split([p[0].numel() for p in pairs.values()])
-        for (name, (w, lam)), (r, _, coef), part in zip(terms.items(), pairs.values(), split, strict=True):
-            term = pair_sum(b, r, coef, part).mean()
-            loss = loss + lam * term
-            metrics[f"L_{name}"] = term.item()
-            metrics[f"{name}_active"] = (w > 0).float().mean().item()
-        metrics["gate_frac"] = batch["gate"].float().mean().item()
+    out = loss_fn(policy, batch, cfg, generator, skip_zero=skip_zero, reencode_all=reencode_all)
+    f = out.flow
+    metrics = {"L_flow": f.l_flow.item(), "L_inv": 0.0, "L_suff": 0.0, "corrupted_passes": 0, "corrupted_rows": 0}
+    metrics.update(out.metrics)
+    loss = f.l_flow
+    for term in out.terms:
+        loss = loss + term
     if flow_samples > 1:
-        extra = extra_flow_loss(policy, prefix, actions, amask, flow_samples - 1, g)
-        l_all = (l_flow + (flow_samples - 1) * extra) / flow_samples  # every draw masks the same steps
-        loss = loss - l_flow + l_all
+        extra = extra_flow_loss(policy, f.prefix, batch["actions"], batch["action_mask"], flow_samples - 1, generator)
+        l_all = (f.l_flow + (flow_samples - 1) * extra) / flow_samples  # every draw masks the same steps
+        loss = loss - f.l_flow + l_all
         metrics["L_flow"] = l_all.item()
     metrics["loss"] = loss.item()
     return loss, metrics

@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from egr_ms.choices import check_choice
+from egr_ms.methods import study_flags
 from egr_ms.policy import PolicyConfig
 from egr_ms.train.trainer import TrainConfig
 
@@ -41,15 +42,9 @@ class EvalConfig:
     num_envs: int = 2  # Suite 2 trials in flight per evaluation process
 
 
-# The policies the study trains: name -> ``python -m egr_ms.train`` flags (the paper's three, then the two
-# ablations a reviewer asks for: is EGR just augmentation? does the evidence matter?)
-STUDY_METHODS: dict[str, tuple[str, ...]] = {
-    "vanilla": (),
-    "moddrop": ("--moddrop",),
-    "egr": ("--egr",),
-    "augment": ("--augment",),
-    "egr_uniform": ("--egr", "--gating", "uniform"),
-}
+# The policies the study trains: name -> ``python -m egr_ms.train`` flags, from the method registry (the paper's
+# three, then the two ablations a reviewer asks for: is EGR just augmentation? does the evidence matter?)
+STUDY_METHODS: dict[str, tuple[str, ...]] = study_flags()
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,9 @@
 """The checkpoints an evaluation compares: loading, naming, checks against the envs, and batched prediction.
 
-A method's name is ``PolicyRunner.method`` (vanilla, moddrop, egr, augment), ``egr_uniform`` for EGR trained with
-``gating="uniform"`` (the ablation), or the NAME of ``--ckpt NAME=PATH``. Records carry both the name and the
-checkpoint's content hash (``ckpt_id``), so a retrained checkpoint never resumes into another one's results.
+A method's name is the one its training config goes by (``methods.run_name``: vanilla, moddrop, egr, augment, or
+``egr_uniform`` for EGR trained with ``gating="uniform"``, the ablation), or the NAME of ``--ckpt NAME=PATH``.
+Records carry both the name and the checkpoint's content hash (``ckpt_id``), so a retrained checkpoint never resumes
+into another one's results.
 
 Batch invariance. On the CPU, torch's matrix kernels give a row of a batch of 1 or 2 slightly different round-off
 (1e-7) than the same row in a batch of 3 or more, where the result is the same whatever the batch size, the row's
@@ -23,6 +24,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.eval.results import file_id
+from egr_ms.methods import run_name
 from egr_ms.policy import PolicyConfig, images_to_float
 from egr_ms.train.checkpoint import CheckpointError, PolicyRunner
 
@@ -48,9 +50,9 @@ class Policy:
 
 
 def method_name(runner: PolicyRunner) -> str:
-    """vanilla / moddrop / egr / augment from the training config; egr with uniform gating is ``egr_uniform``."""
-    gating = runner.train_config.get("egr", {}).get("gating", "evidence")
-    return "egr_uniform" if runner.method == "egr" and gating == "uniform" else runner.method
+    """The registry's name for the checkpoint's training config (``methods.run_name``): its method, or the variant
+    its EGRConfig fields make it (egr with uniform gating is ``egr_uniform``)."""
+    return run_name(runner.method, runner.train_config.get("egr", {}))
 
 
 def parse_ckpt(text: str) -> tuple[str | None, str]:

@@ -34,6 +34,7 @@ import numpy as np
 from egr_ms.demos.curate import KIND_REGIMES, REGIMES
 from egr_ms.eval import stats, tables
 from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, SUITE2_FILE, SUITE2_KEY, read_jsonl
+from egr_ms.methods import PROPOSED, method_order
 
 log = logging.getLogger(__name__)
 
@@ -42,18 +43,8 @@ KINDS = ("NAV", "MAN", "touch")
 # (pick, press, push, grasp) and segments that start holding or pressing the object (place, release, retrieve)
 PHASES = {"MAN approach": ("MAN", "approach"), "MAN in contact": ("MAN", "in_contact")}
 GROUPS = ("NAV", "MAN", *PHASES, "touch")
-EGR = "egr"
+EGR = PROPOSED  # compared against each other method; last in every table (bar_chart's "ours")
 _LABELS = ("Panel", "Method", "Condition", "Comparison", "Metric")
-_ORDER = ("vanilla", "moddrop", "augment", "egr_uniform", EGR)  # baselines first, EGR last (bar_chart's "ours")
-
-
-def method_order(names) -> list[str]:
-    """Baselines in a fixed order, unknown names after them, EGR last.
-
-    >>> method_order(["egr", "zeta", "vanilla"])
-    ['vanilla', 'zeta', 'egr']
-    """
-    return sorted(set(names), key=lambda m: (m == EGR, _ORDER.index(m) if m in _ORDER else len(_ORDER), m))
 
 
 def load_records(paths: Sequence[str | os.PathLike]) -> tuple[list[dict], list[dict]]:

@@ -22,6 +22,7 @@ import numpy as np
 
 from egr_ms.eval import stats, tables
 from egr_ms.eval.report import _by_segment, _segment_values, load_records, method_order
+from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
 
 # paper Table 1 (Suite 1 Ratio %) and Table 2 (Suite 2 SR %), per (kind, regime) and method
 PAPER_SUITE1 = {("NAV", "SingleUseful"): {"vanilla": 31.4, "moddrop": 37.4, "egr": 15.8},
@@ -64,7 +65,8 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
     lines = ["## Headline: ours beside the paper", "",
              "Suite 2 success rate % (mean over segments; paper: BEHAVIOR-1K, NAV n = 11, MAN n = 36).", ""]
     methods = method_order({r["method"] for r in s2})
-    header = ["Condition", "n_seg", *[f"{m}" for m in methods], "paper vanilla / ModDrop / EGR"]
+    header = ["Condition", "n_seg", *[f"{m}" for m in methods],
+              "paper " + " / ".join(get_method(m).display for m in PAPER_METHODS)]
     rows = []
     sr = {}
     for kind, regime in PANELS:
@@ -75,7 +77,7 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
         paper = PAPER_SUITE2.get((kind, regime))
         rows.append([f"{kind} / {regime}", len(next(iter(vals.values()))),
                      *[tables.format_number(float(vals[m].mean()), 1) if m in vals else "—" for m in methods],
-                     " / ".join(f"{paper[m]:.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
+                     " / ".join(f"{paper[m]:.1f}" for m in PAPER_METHODS) if paper else "—"])
     lines += [tables.markdown_table(header, rows), "",
               "Suite 1 Ratio % (action deviation increase under the regime's corruption; lower is better; * p < 0.05, "
               "** p < 0.01, one-sided Wilcoxon that the corruption raises the per-segment MSE).", ""]
@@ -92,7 +94,7 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
         rows.append([f"{kind} / {regime}", next(iter(r.values()))[1],
                      *[tables.format_number(r[m][0], 1, signed=True) + stats.significance_marker(r[m][2])
                        if m in r else "—" for m in methods],
-                     " / ".join(f"{paper[m]:+.1f}" for m in ("vanilla", "moddrop", "egr")) if paper else "—"])
+                     " / ".join(f"{paper[m]:+.1f}" for m in PAPER_METHODS) if paper else "—"])
     lines += [tables.markdown_table(header, rows), "", "## The paper's claims, checked here", ""]
     lines += _claims(sr, s1_ratio, inference_ratio, s2)
     return "\n".join(lines) + "\n"
@@ -106,7 +108,7 @@ def _verdict(ok: bool | str | None) -> str:
 def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float] | None:
     """Vanilla's Suite 2 SR change from Clean to ``regime`` (points, mean over the segments run in both), the
     segment count and the one-sided paired Wilcoxon p that the regime lowers the per-segment SR; None if unrun."""
-    per = {reg: _by_segment(records, kind, reg)[1].get("vanilla", {}) for reg in ("Clean", regime)}
+    per = {reg: _by_segment(records, kind, reg)[1].get(BASELINE, {}) for reg in ("Clean", regime)}
     common = sorted(set(per["Clean"]) & set(per[regime]))
     if not common:
         return None
@@ -117,7 +119,7 @@ def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[flo
 def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[dict]) -> list[str]:
     out = []
     # 1. entanglement in vanilla: either suite, per cell
-    s1_cells = {k: v["vanilla"] for k, v in s1.items() if "vanilla" in v and k[1] in USELESS_CORRUPTED}
+    s1_cells = {k: v[BASELINE] for k, v in s1.items() if BASELINE in v and k[1] in USELESS_CORRUPTED}
     s2_cells = {k: v for k in sr if k[1] in USELESS_CORRUPTED and (v := _vanilla_sr_change(s2_records, *k))}
     cells = sorted(set(s1_cells) | set(s2_cells), key=PANELS.index)
     shown = [k for k in cells if (k in s1_cells and s1_cells[k][0] > 0 and s1_cells[k][2] < 0.05)
@@ -138,20 +140,20 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
     # 2. EGR beats the baselines under corruption
     tests = []
     for (kind, regime), vals in sr.items():
-        if regime not in CORRUPTED or "egr" not in vals:
+        if regime not in CORRUPTED or PROPOSED not in vals:
             continue
-        for b in ("vanilla", "moddrop"):
+        for b in (m for m in PAPER_METHODS if m != PROPOSED):
             if b in vals:
-                w = stats.wilcoxon_one_sided(vals["egr"], vals[b], "sr")
-                tests.append((kind, regime, b, float(vals["egr"].mean() - vals[b].mean()), w.pvalue))
+                w = stats.wilcoxon_one_sided(vals[PROPOSED], vals[b], "sr")
+                tests.append((kind, regime, b, float(vals[PROPOSED].mean() - vals[b].mean()), w.pvalue))
     ok = all(p < 0.05 for *_, p in tests) if tests else None
     out.append(f"2. *EGR raises corrupted-input success over vanilla and ModDrop* (one-sided paired Wilcoxon on "
                f"per-segment SR, p < 0.05 in every cell): {_verdict(ok)}. "
                + ("; ".join(f"{k}/{r} vs {b}: {d:+.1f} points, p = {p:.3f}" for k, r, b, d, p in tests)
                   or "no EGR records") + ".")
     # 3. Clean not hurt
-    clean = [(k, float(v["egr"].mean() - v["vanilla"].mean())) for (k, r), v in sr.items()
-             if r == "Clean" and "egr" in v and "vanilla" in v]
+    clean = [(k, float(v[PROPOSED].mean() - v[BASELINE].mean())) for (k, r), v in sr.items()
+             if r == "Clean" and PROPOSED in v and BASELINE in v]
     ok = all(d >= -5.0 for _, d in clean) if clean else None
     out.append(f"3. *Clean success is not hurt* (EGR within 5 points of vanilla): {_verdict(ok)}. "
                + ("; ".join(f"{k}: {d:+.1f} points" for k, d in clean) or "no EGR records") + ".")

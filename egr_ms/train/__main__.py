@@ -4,6 +4,7 @@ Usage:
     python -m egr_ms.train [--egr | --moddrop | --augment] [--gating uniform] [--data demos/train] [--out DIR]
                            [--steps N] [--batch-size N] [--profile quick|smoke|paper] [--threads N] [--resume]
     torchrun --nproc-per-node 2 -m egr_ms.train --egr ...    # DDP (gloo on the CPU, nccl on CUDA)
+    python -m egr_ms.train --import mypkg.methods --l1 ...   # a method mypkg.methods registers (egr_ms.methods)
 
 ``--augment`` trains the flow loss on inputs corrupted by EGR's training operator with no consistency terms (is
 EGR just augmentation?); ``--egr --gating uniform`` weights every sensor equally (does the evidence matter?).
@@ -15,22 +16,38 @@ The run writes ``checkpoint.pt`` (atomic, for ``--resume``), ``metrics.csv`` and
 from __future__ import annotations
 
 import argparse
+import importlib
 import sys
-from dataclasses import replace
+from dataclasses import asdict, replace
 
+from egr_ms import methods
 from egr_ms.train.checkpoint import CheckpointError
+
+
+def import_plugins(argv: list[str]) -> None:
+    """Import every ``--import MODULE`` of ``argv`` first: the methods they register get their flags."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--import", action="append", dest="modules", default=[])
+    for name in pre.parse_known_args(argv)[0].modules:
+        try:
+            importlib.import_module(name)
+        except ImportError as e:
+            raise SystemExit(f"error: --import {name}: {e}") from None
 
 
 def parse_config(argv: list[str] | None = None):
     from egr_ms.profiles import get_profile
 
+    argv = list(sys.argv[1:] if argv is None else argv)
+    import_plugins(argv)
     parser = argparse.ArgumentParser(prog="python -m egr_ms.train", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     method = parser.add_mutually_exclusive_group()
-    method.add_argument("--egr", action="store_const", dest="method", const="egr")
-    method.add_argument("--moddrop", action="store_const", dest="method", const="moddrop")
-    method.add_argument("--augment", action="store_const", dest="method", const="augment",
-                        help="ablation: EGR's corruption as plain augmentation, no consistency losses")
+    for m in methods.METHODS.values():  # one flag per trainable method of the registry
+        if m.flags and not m.is_variant:
+            method.add_argument(m.flags[0], action="store_const", dest="method", const=m.name, help=m.help or None)
+    parser.add_argument("--import", action="append", dest="modules", default=[], metavar="MODULE",
+                        help="import MODULE first, e.g. one that registers a method (egr_ms.methods)")
     parser.add_argument("--gating", choices=["evidence", "uniform"], default=None,
                         help="EGR ablation: 'uniform' weights every sensor equally")
     parser.add_argument("--estimator", choices=["is", "full"], default=None,
@@ -64,8 +81,8 @@ def parse_config(argv: list[str] | None = None):
     except ValueError as e:
         parser.error(str(e))
     cfg = profile.train
-    method = args.method or "vanilla"
-    if method != "egr" and (args.gating or args.estimator or args.grad_through_clean):
+    method = args.method or methods.BASELINE
+    if method != methods.PROPOSED and (args.gating or args.estimator or args.grad_through_clean):
         parser.error("--gating, --estimator and --grad-through-clean only apply to --egr")
     egr = cfg.egr
     egr = replace(egr, **{k: v for k, v in dict(gating=args.gating, estimator=args.estimator).items() if v})
@@ -86,8 +103,7 @@ def parse_config(argv: list[str] | None = None):
         cfg = replace(cfg, method=method, egr=egr, **overrides)
     except ValueError as e:
         parser.error(str(e))
-    name = method + ("_uniform" if egr.gating == "uniform" and method == "egr" else "")
-    out = args.out or f"runs/{profile.name}/train/{name}"
+    out = args.out or f"runs/{profile.name}/train/{methods.run_name(method, asdict(egr))}"
     return parser, cfg, args, out
 
 

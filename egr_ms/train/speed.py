@@ -16,6 +16,7 @@ import numpy as np
 import torch
 
 from egr_ms import layout
+from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED
 from egr_ms.objective import training_loss
 from egr_ms.policy import FlowPolicy, PolicyConfig
 
@@ -80,12 +81,12 @@ def bench_train(batch: int = 32, steps: int = 10, threads: int = 1) -> dict:
     torch.set_num_threads(threads)
     cfg = replace(get_profile("quick").train.policy)
     b = synthetic_batch(cfg, batch)
-    vanilla = _step_time(cfg, b, "vanilla", "is", steps)
-    egr = _step_time(cfg, b, "egr", "is", steps)
-    full = _step_time(cfg, b, "egr", "full", steps)
-    inf = _inference_times(cfg, ("vanilla", "moddrop", "egr"), 5 * steps)
+    vanilla = _step_time(cfg, b, BASELINE, "is", steps)
+    egr = _step_time(cfg, b, PROPOSED, "is", steps)
+    full = _step_time(cfg, b, PROPOSED, "full", steps)
+    inf = _inference_times(cfg, PAPER_METHODS, 5 * steps)  # keys: the paper's method names
     return dict(batch=batch, threads=threads, sensors=len(layout.SENSORS), vanilla_step_s=vanilla, egr_step_s=egr,
                 fullsum_step_s=full, egr_over_vanilla=egr / vanilla, fullsum_over_vanilla=full / vanilla,
                 inference_s={m: v for m, v in inf.items()},
-                inference_egr_over_vanilla=inf["egr"] / inf["vanilla"],
-                inference_moddrop_over_vanilla=inf["moddrop"] / inf["vanilla"])
+                inference_egr_over_vanilla=inf[PROPOSED] / inf[BASELINE],
+                inference_moddrop_over_vanilla=inf["moddrop"] / inf[BASELINE])

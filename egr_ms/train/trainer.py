@@ -22,8 +22,9 @@ import numpy as np
 import torch
 
 from egr_ms import layout
+from egr_ms.methods import trainable
 from egr_ms.normalize import QuantileNormalizer
-from egr_ms.objective import METHODS, EGRConfig, training_loss
+from egr_ms.objective import EGRConfig, training_loss
 from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from egr_ms.train.threads import ThreadClaim, claim_threads, one_thread_worker
@@ -33,7 +34,7 @@ from egr_ms.train.threads import ThreadClaim, claim_threads, one_thread_worker
 class TrainConfig:
     """Training-loop settings; defaults are the paper's (appendix, training-config table)."""
 
-    method: str = "vanilla"  # vanilla | moddrop | egr | augment (objective.METHODS)
+    method: str = "vanilla"  # a trainable method of egr_ms.methods: vanilla | moddrop | egr | augment | one added
     steps: int = 50_000  # paper: 50k (LoRA on a pretrained pi0.5; we train from scratch, see the profiles)
     batch_size: int = 288  # global batch, split over DDP ranks (paper: 288)
     lr: float = 2.5e-5  # peak (paper, for LoRA adapters on a pretrained model; from scratch needs more)
@@ -67,8 +68,7 @@ class TrainConfig:
     egr: EGRConfig = field(default_factory=EGRConfig)
 
     def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"unknown method {self.method!r}; choose from {', '.join(METHODS)}")
+        trainable(self.method)
         for name in ("steps", "batch_size", "log_every", "ckpt_every", "flow_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -306,7 +306,7 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
             rows.append(last)
         bar.update(1)
         bar.set_postfix(L_flow=f"{metrics['L_flow']:.3f}", **({"L_inv": f"{metrics['L_inv']:.3f}"}
-                                                               if cfg.method == "egr" else {}))
+                                                               if "inv_active" in metrics else {}))  # EGR's terms
         if rank == 0 and ((step + 1) % cfg.ckpt_every == 0 or step + 1 == cfg.steps):
             _append_log(log_path, rows)
             rows = []

@@ -1,0 +1,174 @@
+"""The training methods, each declared once: name -> loss, display name, report order, ``python -m egr_ms.train`` flags.
+
+Everything that names a method reads this registry: ``objective.training_loss`` calls the method's loss,
+``TrainConfig`` checks its name, the training CLI offers one flag per method, ``profiles.STUDY_METHODS`` lists the
+study's runs, evaluation names a checkpoint with ``run_name`` and the report orders its rows with ``method_order``.
+
+A *variant* is a registered method trained with some ``EGRConfig`` fields changed (``egr_uniform``: EGR with
+``gating="uniform"``). Its checkpoints store the method it trains (``TrainConfig.method == "egr"``) and the changed
+fields, and ``run_name`` gives them back the variant's name, as checkpoints always have.
+
+Adding a method: write its loss with the signature of ``LossFn`` (``objective.flow_pass`` is the clean
+flow-matching pass every built-in starts from; ``objective.vanilla_loss`` is the shortest example) and register it:
+
+    register_method(Method("l1", loss=l1_loss, display="L1 flow", flags=("--l1",)))
+
+Then ``TrainConfig(method="l1")`` trains it in any process that imported the registering module, and so does
+``python -m egr_ms.train --import mypkg.methods --l1``. The built-ins name their losses by ``module:function``
+reference (``plugins.load_reference``), loaded on first use: this module imports no torch, and the report can
+order methods without it.
+
+>>> method_order(["egr", "zeta", "vanilla", "augment"])  # registered order, unknown names after, EGR last
+['vanilla', 'augment', 'zeta', 'egr']
+>>> run_name("egr", {"gating": "uniform", "tau_low": 0.2}), run_name("egr", {"gating": "evidence"})
+('egr_uniform', 'egr')
+>>> trainable("egr_uniform")
+Traceback (most recent call last):
+...
+ValueError: egr_uniform is a variant of egr; train it with --egr --gating uniform
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import Callable, Iterable, Mapping
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+from egr_ms.choices import check_choice
+from egr_ms.plugins import load_reference
+
+if TYPE_CHECKING:  # annotations only: importing them would import torch
+    import torch
+
+    from egr_ms.objective import EGRConfig, MethodLoss
+    from egr_ms.policy import FlowPolicy
+
+# loss(policy, batch, cfg, generator, **options) -> MethodLoss: the method's clean pass and its extra loss terms.
+# batch: a collated training batch (``objective.training_loss`` lists its keys); cfg: every built-in's settings;
+# generator: the step's generator, the source of every random draw; options: test switches of the EGR loss
+# (skip_zero, reencode_all), which another loss may ignore.
+LossFn = Callable[["FlowPolicy", Mapping, "EGRConfig", "torch.Generator"], "MethodLoss"]
+
+BASELINE = "vanilla"  # the default of ``python -m egr_ms.train``, and the study's reference policy
+PROPOSED = "egr"  # the paper's method: last in every table, compared against each other method
+PAPER_METHODS = ("vanilla", "moddrop", "egr")  # the methods of the paper's Tables 1 and 2
+_NAME = re.compile(r"^[A-Za-z0-9_.+-]+$")  # what ``--ckpt NAME=PATH`` accepts (eval.policies)
+_UNKNOWN_ORDER = 1_000  # names no registered method has (``--ckpt NAME=PATH``) come after the registered ones
+
+
+@dataclass(frozen=True)
+class Method:
+    """One training method (or variant) of the study."""
+
+    name: str  # TrainConfig.method, and the name in checkpoints, records, tables, runs/<profile>/train/<name>
+    loss: LossFn | str | None  # the loss, or a "module:function" reference to it; None for a variant
+    display: str  # the name in prose (study headline, --help)
+    flags: tuple[str, ...] = ()  # python -m egr_ms.train flags selecting it; () for none (vanilla: the default)
+    help: str = ""  # the flag's --help line
+    order: int = 50  # rank in report tables, lower first (PROPOSED always last)
+    trains: str | None = None  # a variant: the registered method it trains
+    egr: tuple[tuple[str, Any], ...] = ()  # a variant: the EGRConfig fields it sets, as (field, value) pairs
+    study: bool = False  # one of the runs ``python -m egr_ms.pipeline`` trains and evaluates
+
+    def __post_init__(self):
+        if not _NAME.match(self.name):
+            raise ValueError(f"method name {self.name!r} may use only letters, digits and _ . + -")
+        if self.flags and not self.flags[0].startswith("--"):
+            raise ValueError(f"method {self.name}: flags must start with a --flag, got {self.flags}")
+        if self.is_variant:
+            if self.loss is not None or not self.egr:
+                raise ValueError(f"variant {self.name} of {self.trains}: give its EGRConfig fields (egr=...), no loss")
+        else:
+            if self.loss is None or self.egr:
+                raise ValueError(f"method {self.name}: give a loss (a callable or 'module:function'); egr= is for "
+                                 "variants (trains=...)")
+            if len(self.flags) > 1:
+                raise ValueError(f"method {self.name}: one selecting flag, got {self.flags}")
+
+    @property
+    def is_variant(self) -> bool:
+        return self.trains is not None
+
+    def resolve_loss(self) -> LossFn:
+        """The loss callable (a reference is imported here, once per call site's need)."""
+        loss = load_reference(self.loss, f"method {self.name}'s loss") if isinstance(self.loss, str) else self.loss
+        if not callable(loss):
+            raise ValueError(f"method {self.name}'s loss {self.loss!r} is not callable")
+        return loss
+
+
+METHODS: dict[str, Method] = {}  # name -> Method, in registration order (the study's order of runs)
+
+
+def register_method(method: Method, *, replace: bool = False) -> Method:
+    """Add ``method`` to the registry (``replace=True`` to overwrite one of the same name); returns it."""
+    if method.name in METHODS and not replace:
+        raise ValueError(f"a method called {method.name!r} is registered already (replace=True overwrites it)")
+    if method.is_variant:
+        trainable(method.trains)
+    elif method.flags:
+        taken = {m.flags[0]: m.name for m in METHODS.values() if not m.is_variant and m.flags and m.name != method.name}
+        if method.flags[0] in taken:
+            raise ValueError(f"flag {method.flags[0]} of method {method.name} already selects {taken[method.flags[0]]}")
+    METHODS[method.name] = method
+    return method
+
+
+def unregister_method(name: str) -> Method:
+    """Remove and return a registered method (and nothing else: variants of it stay registered)."""
+    return METHODS.pop(get_method(name).name)
+
+
+def get_method(name: str) -> Method:
+    """The method or variant called ``name``; a did-you-mean error naming the choices otherwise."""
+    return METHODS[check_choice("method", name, METHODS)]
+
+
+def trainable(name: str) -> Method:
+    """The method ``TrainConfig.method`` may name: a registered method that is not a variant."""
+    m = METHODS.get(name)
+    if m is not None and m.is_variant:
+        raise ValueError(f"{name} is a variant of {m.trains}; train it with {' '.join(m.flags)}")
+    return METHODS[check_choice("method", name, trainable_names())]
+
+
+def trainable_names() -> tuple[str, ...]:
+    return tuple(n for n, m in METHODS.items() if not m.is_variant)
+
+
+def study_flags() -> dict[str, tuple[str, ...]]:
+    """The study's runs: name -> ``python -m egr_ms.train`` flags, in registration order."""
+    return {n: m.flags for n, m in METHODS.items() if m.study}
+
+
+def run_name(method: str, egr: Mapping[str, Any]) -> str:
+    """The name a run of ``method`` with EGRConfig fields ``egr`` (a dict; missing fields match nothing) goes by:
+    the variant of ``method`` whose fields it has, else ``method``."""
+    for m in METHODS.values():
+        if m.trains == method and all(k in egr and egr[k] == v for k, v in m.egr):
+            return m.name
+    return method
+
+
+def method_order(names: Iterable[str]) -> list[str]:
+    """Distinct ``names`` in report order: registered methods by ``order``, unknown names after them (by name),
+    the proposed method last."""
+    def key(n: str):
+        m = METHODS.get(n)
+        return n == PROPOSED, m.order if m is not None else _UNKNOWN_ORDER, n
+
+    return sorted(set(names), key=key)
+
+
+# --- the study's methods: the paper's three, then the two ablations a reviewer asks for (is EGR just augmentation?
+# does the evidence matter?). Losses in egr_ms.objective, where they are documented.
+register_method(Method("vanilla", "egr_ms.objective:vanilla_loss", "vanilla", order=0, study=True))
+register_method(Method("moddrop", "egr_ms.objective:moddrop_loss", "ModDrop", ("--moddrop",), order=1, study=True,
+                       help="ModDrop: replace each sensor's tokens by its mask token with probability p"))
+register_method(Method("egr", "egr_ms.objective:egr_loss", "EGR", ("--egr",), order=4, study=True,
+                       help="EGR: the flow loss plus the evidence-gated invariance and sufficiency terms"))
+register_method(Method("augment", "egr_ms.objective:augment_loss", "augment", ("--augment",), order=2, study=True,
+                       help="ablation: EGR's corruption as plain augmentation, no consistency losses"))
+register_method(Method("egr_uniform", None, "EGR uniform", ("--egr", "--gating", "uniform"), order=3, trains="egr",
+                       egr=(("gating", "uniform"),), study=True))
