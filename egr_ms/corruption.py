@@ -1,6 +1,12 @@
-"""Rectangle-erasure corruption operators (paper appendix Tables 2 and 3). Pure torch, no simulator.
+"""Corruption operators: the paper's rectangle erasures (appendix Tables 2 and 3), the probe's blur and colour shift,
+and the registry evaluation looks operators up in. Pure torch, no simulator.
 
-Two operators act on float images (B, C, H, W) normalised to [-1, 1], each image independently:
+Every operator has the signature of ``Operator``: float images (B, C, H, W) normalised to [-1, 1] and a
+``torch.Generator`` in, corrupted images of the same shape out. ``OPERATORS`` maps the names ``--operator`` takes to
+them (erase, blur, color); ``register_operator`` adds one, and ``get_operator`` also takes a callable or a
+``module:function`` reference (``python -m egr_ms.eval --operator mypkg.ops:salt_pepper``).
+
+Two erasures act on each image independently:
 
 - ``training_erasure`` (Table 2, the operator C_m inside L_inv and L_suff): 2-5 rectangles, total erased-area
   fraction U(0.30, 0.80), aspect exp(U(-1, 1)), top-left uniform, per-pixel U(-1, 1) noise fill.
@@ -34,10 +40,14 @@ The paper gives only the *total* area of the k rectangles. Our choices, which th
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from typing import Protocol
 
 import torch
+
+from egr_ms.choices import check_choice
+from egr_ms.plugins import is_reference, load_reference, reference_of
 
 PLACEMENTS = ("uniform", "center")
 
@@ -165,17 +175,33 @@ def evaluation_erasure(
     return (out, mask) if return_mask else out
 
 
-Operator = Callable[[torch.Tensor, torch.Generator], torch.Tensor]
+class Operator(Protocol):
+    """A corruption operator: ``operator(images, generator) -> corrupted``.
+
+    images: float (B, C, H, W) in [-1, 1] (``policy.images_to_float``); generator: the source of every random draw,
+    so that a seed fixes the result; returns a new tensor of the same shape and dtype, in [-1, 1], leaving the input
+    as it is. Each row (image) gets its own draw. In evaluation the rows of one call are consecutive frames of one
+    sensor, in time order: a Suite 1 segment's frames in one call, a Suite 2 trial's current frame at each call.
+
+    Stateful operators (a frozen frame, a camera that drops out for k frames) define ``fresh() -> Operator``,
+    which returns an operator with empty state. Evaluation calls it once per sequence and sensor (each Suite 1
+    (segment, regime), each Suite 2 trial; ``start_sequence``) and gives that operator only that sensor's frames of
+    that sequence: trials stay independent, and with the per-trial generator deterministic given the seed. An
+    operator without ``fresh`` is stateless and used as it is.
+    """
+
+    def __call__(self, images: torch.Tensor, generator: torch.Generator) -> torch.Tensor: ...
 
 
 def corrupt_sensors(
     images: Mapping[str, torch.Tensor],
     corrupt: torch.Tensor,
     sensors: Sequence[str],
-    operator: Operator,
+    operator: Operator | Mapping[str, Operator],
     generator: torch.Generator,
 ) -> dict[str, torch.Tensor]:
-    """Apply ``operator`` to sensor ``sensors[i]`` of sample b wherever ``corrupt[b, i]``.
+    """Apply ``operator`` (or ``operator[sensor]``, one per sensor) to sensor ``sensors[i]`` of sample b wherever
+    ``corrupt[b, i]``.
 
     images: {sensor: (B, C, H, W)}; corrupt: (B, M) bool with M = len(sensors). Each (sample, sensor) gets its
     own draw. Sensors not in ``sensors`` pass through; the inputs are not modified. The caller keeps
@@ -194,7 +220,8 @@ def corrupt_sensors(
     for i, name in enumerate(sensors):
         rows = corrupt[:, i].nonzero().squeeze(1)
         if rows.numel():
-            out[name] = images[name].index_copy(0, rows, operator(images[name][rows], generator))
+            op = operator[name] if isinstance(operator, Mapping) else operator
+            out[name] = images[name].index_copy(0, rows, op(images[name][rows], generator))
     return out
 
 
@@ -236,3 +263,58 @@ def color_shift(images: torch.Tensor, generator: torch.Generator, gain: tuple[fl
     a = _uniform((b, c), *gain, generator).to(images.device, images.dtype)[..., None, None]
     o = _uniform((b, c), *offset, generator).to(images.device, images.dtype)[..., None, None]
     return (images * a + o).clamp(-1.0, 1.0)
+
+
+# --- the registry -----------------------------------------------------------------------------------------------
+
+# Evaluation operators by name: the paper's erasure (appendix Table 3; black fill, -1 in [-1, 1]) and two corruptions
+# no policy saw in training (the generalisation probe: EGR's training operator erases rectangles; does its
+# robustness carry over?)
+OPERATORS: dict[str, Operator] = {"erase": evaluation_erasure, "blur": gaussian_blur, "color": color_shift}
+
+
+def register_operator(name: str, operator: Operator, *, replace: bool = False) -> Operator:
+    """Make ``operator`` available by ``name`` (``--operator NAME``, ``Suite2Config(operator=NAME)``); returns it."""
+    if not callable(operator):
+        raise ValueError(f"corruption operator {name!r} must be callable (images, generator) -> images, "
+                         f"got {type(operator).__name__}")
+    if is_reference(name) or not name:
+        raise ValueError(f"corruption operator name {name!r} must be a plain name (module:function is a reference)")
+    if name in OPERATORS and not replace:
+        raise ValueError(f"a corruption operator called {name!r} is registered already (replace=True overwrites it)")
+    OPERATORS[name] = operator
+    return operator
+
+
+def get_operator(operator: str | Operator) -> Operator:
+    """The operator a name (``OPERATORS``), a ``module:function`` reference or a callable stands for; a clear error
+    for an unknown name, a missing module or attribute, or an object that is not callable."""
+    if isinstance(operator, str):
+        if not is_reference(operator):
+            return OPERATORS[check_choice("corruption operator", operator, OPERATORS)]
+        op = load_reference(operator, "corruption operator")
+        if not callable(op):
+            raise ValueError(f"corruption operator {operator!r} is a {type(op).__name__}, not a callable "
+                             "(images, generator) -> images")
+        return op
+    if not callable(operator):
+        raise ValueError(f"a corruption operator must be a name, module:function or a callable, got {operator!r}")
+    return operator
+
+
+def operator_id(operator: str | Operator) -> str:
+    """The operator's identity in evaluation records, stable across runs: its registered name, else the
+    ``module:function`` reference it was given as, else ``plugins.reference_of`` the callable. A run refuses to
+    resume into records made with another identity, so give an operator the same way each time."""
+    op = get_operator(operator)
+    name = next((n for n, o in OPERATORS.items() if o is op), None)
+    if name is not None:
+        return name
+    return operator if isinstance(operator, str) else reference_of(op)
+
+
+def start_sequence(operator: Operator, sensors: Sequence[str]) -> dict[str, Operator]:
+    """{sensor: operator} for one new sequence of frames: a ``fresh()`` one per sensor for a stateful operator,
+    the operator itself for a stateless one (``Operator``)."""
+    fresh = getattr(operator, "fresh", None)
+    return {s: fresh() if fresh is not None else operator for s in sensors}

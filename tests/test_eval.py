@@ -2,13 +2,13 @@
 resume after an interruption, the report from fixture records, and the CLI's errors."""
 
 import json
-import os
 from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 import torch
+from conftest import PRESS  # the press_bench fixture's segments
 
 from egr_ms import layout
 from egr_ms.demos.benchmark import load_benchmark
@@ -21,7 +21,6 @@ from egr_ms.train.checkpoint import PolicyRunner
 
 TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
 SEGMENTS = load_benchmark()
-PRESS = ["EGR-PressButton-v0_s100000_k2", "EGR-PressButton-v0_s100001_k2"]  # 3-frame segments, 40-step budgets
 
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
@@ -33,19 +32,6 @@ def ckpt(tmp_path_factory):
     # perturbed weights: a fresh policy's zero-started modulations make it ignore its observations
     return untrained_checkpoint(path, [s.instruction for s in SEGMENTS], method="egr", policy_config=TINY,
                                 perturb=0.05)
-
-
-@pytest.fixture(scope="module")
-def press_bench(tmp_path_factory):
-    """A benchmark folder holding only the two PressButton release segments (the shipped snapshots file)."""
-    from egr_ms.demos.benchmark import PACKAGE_DIR
-
-    out = tmp_path_factory.mktemp("bench")
-    data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
-    data["segments"] = [s for s in data["segments"] if s["id"] in PRESS]
-    (out / "benchmark.json").write_text(json.dumps(data))
-    os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
-    return out
 
 
 def _one_of_each_kind():

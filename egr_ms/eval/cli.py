@@ -4,7 +4,8 @@ Usage:
     python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
         [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|RealDistractor|all] [--trials 20] \\
         [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
-        [--benchmark DIR] [--train-data DIR] [--record] [--out runs/quick/eval]
+        [--benchmark DIR] [--train-data DIR] [--operator erase|blur|color|module:function] [--record] \\
+        [--out runs/quick/eval]
     python -m egr_ms.eval --regime UsefulOnly   # every runs/quick/train/<method>/policy.pt -> runs/quick/eval
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
@@ -110,9 +111,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--segments", type=int, default=None, metavar="K",
                    help="only K segments per kind, spread over the tasks")
     p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated subset of NAV, MAN, touch")
-    p.add_argument("--operator", default="erase",
+    p.add_argument("--operator", default="erase", metavar="NAME|MODULE:FUNCTION",
                    help="corruption: erase (paper Table 3), or blur / color, never seen in training (generalisation "
-                        "probe; write it to its own --out)")
+                        "probe; write it to its own --out), or your own as module:function (corruption.Operator)")
     p.add_argument("--record", action="store_true", help="Suite 2: a video of the policy's views per trial")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the policy (1: no oversubscription)")
     p.add_argument("--no-report", action="store_true", help="skip OUT/report.md")
@@ -128,6 +129,7 @@ def main(argv: list[str] | None = None) -> dict:
         return report_main(argv[1:])
     import torch
 
+    from egr_ms.corruption import get_operator
     from egr_ms.demos.benchmark import load_benchmark
     from egr_ms.eval.policies import load_policies
     from egr_ms.eval.report import render
@@ -150,7 +152,7 @@ def main(argv: list[str] | None = None) -> dict:
         parser.exit(2, f"error: --segments must be >= 1, got {args.segments}\n")
     try:
         rg.check_regime(args.regime)
-        rg.check_operator(args.operator)
+        get_operator(args.operator)
         cfg2 = Suite2Config(trials=args.trials, stride=args.stride, num_envs=args.num_envs, vector=args.vector,
                             record=args.record, operator=args.operator)
         policies = load_policies(args.ckpt)

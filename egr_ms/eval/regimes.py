@@ -12,8 +12,9 @@ Pure torch, no simulator. The curated benchmark fixes, per segment, the sensors 
 
 Which regimes apply to which kind of segment: NAV Clean + SingleUseful; MAN Clean + NoUseless + UsefulOnly; touch
 Clean + SingleUseful + RealDistractor (``KIND_REGIMES``). A corrupted sensor is blacked out by the evaluation
-operator (appendix Table 3, ``corruption.evaluation_erasure``) with its own draw per sensor and per frame; its
-image_mask stays True (the policy still attends to the corrupted view, as in the paper).
+operator (appendix Table 3, ``corruption.evaluation_erasure``; or another, ``corruption.get_operator``) with its
+own draw per sensor and per frame; its image_mask stays True (the policy still attends to the corrupted view, as in
+the paper).
 
 >>> seg = type("Seg", (), dict(id="s", kind="MAN", regimes={"Clean": [], "NoUseless": ["left_wrist", "tactile"]}))
 >>> regime_mask(seg, "NoUseless").tolist()  # over layout.SENSORS: head, left_wrist, right_wrist, tactile
@@ -35,7 +36,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.choices import check_choice
-from egr_ms.corruption import color_shift, corrupt_sensors, evaluation_erasure, gaussian_blur
+from egr_ms.corruption import Operator, corrupt_sensors, get_operator, start_sequence
 from egr_ms.demos.curate import KIND_REGIMES, REGIMES
 
 ALL = "all"
@@ -110,28 +111,22 @@ def regime_mask(seg, regime: str, sensors: Sequence[str] = layout.SENSORS) -> to
     return torch.tensor([s in names for s in sensors], dtype=torch.bool)
 
 
-# Evaluation operators: the paper's erasure (appendix Table 3), and two corruptions no policy saw in training (the
-# generalisation probe: EGR's training operator erases rectangles; does its robustness carry over?)
-OPERATORS = ("erase", "blur", "color")
-
-
-def check_operator(name: str) -> str:
-    return check_choice("corruption operator", name, OPERATORS)
-
-
 def corrupt_views(images: Mapping[str, torch.Tensor], mask: torch.Tensor, sensors: Sequence[str],
-                  generator: torch.Generator, fill: float = -1.0, operator: str = "erase") -> dict[str, torch.Tensor]:
+                  generator: torch.Generator, operator: str | Operator | Mapping[str, Operator] = "erase"
+                  ) -> dict[str, torch.Tensor]:
     """The views a policy sees under a regime: the evaluation operator on the masked sensors of every frame.
 
-    images: {sensor: float (B, 3, H, W) in [-1, 1]}; mask: (M,) bool over ``sensors`` (``regime_mask``), the same
-    for every frame b; each (frame, sensor) gets its own rectangles from ``generator``. Unmasked sensors and the
-    input dict are left as they are.
+    images: {sensor: float (B, 3, H, W) in [-1, 1]}, B consecutive frames of one sequence; mask: (M,) bool over
+    ``sensors`` (``regime_mask``), the same for every frame b; each (frame, sensor) gets its own draw from
+    ``generator``. ``operator``: a name, ``module:function`` or callable (``corruption.get_operator``), whose state,
+    if it keeps any, starts afresh in this call; or {sensor: operator} carrying a sequence's state across calls
+    (``corruption.start_sequence``, as Suite 2 does per trial). Unmasked sensors and the input dict are left as
+    they are.
     """
     if mask.shape != (len(sensors),):
         raise ValueError(f"mask has shape {tuple(mask.shape)} for {len(sensors)} sensors {tuple(sensors)}")
+    ops = operator if isinstance(operator, Mapping) else start_sequence(get_operator(operator), sensors)
     if not bool(mask.any()):
         return dict(images)
     b = next(iter(images.values())).shape[0]
-    op = {"erase": lambda x, g: evaluation_erasure(x, g, fill=fill),  # fill: Table 3's black, -1 in [-1, 1]
-          "blur": gaussian_blur, "color": color_shift}[check_operator(operator)]
-    return corrupt_sensors(images, mask[None].expand(b, -1), sensors, op, generator)
+    return corrupt_sensors(images, mask[None].expand(b, -1), sensors, ops, generator)

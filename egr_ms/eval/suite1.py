@@ -23,8 +23,10 @@ output. ``mse_const`` is null when no training demos were given or they hold no 
 
 Observations o_t: the demo's frames, reproduced by replaying ``seg.actions`` from the snapshot in a rebuilt scene
 (``demos.benchmark.restore``), so nothing but the snapshot is stored. o_t^corrupt: the same frames with the regime's
-sensors blacked out (one draw per frame and sensor, generator seeded by (segment, regime)); for RealDistractor a
-second replay with the distractors placed after the restore (seed ``regimes.distractor_seed(segment)``).
+sensors blacked out (one draw per frame and sensor, generator seeded by (segment, regime); another operator with
+``operator=``, a name, ``module:function`` or callable, fresh per (segment, regime) if it keeps state); for
+RealDistractor a second replay with the distractors placed after the restore (seed
+``regimes.distractor_seed(segment)``).
 
 Noise: the flow-matching noise of frame t is drawn from a generator seeded by (segment, t), the same tensor for
 the full and the corrupted pass, every regime and every checkpoint (methods are compared on the same draws; with
@@ -45,6 +47,7 @@ import numpy as np
 import torch
 
 from egr_ms import layout
+from egr_ms.corruption import Operator, get_operator, operator_id
 from egr_ms.demos.benchmark import restore
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.baselines import ConstKey, const_chunk
@@ -116,7 +119,7 @@ def frame_noise(seg_id: str, frames: int, chunk: int, action_dim: int) -> torch.
         rg.stable_seed("suite1", seg_id, t))) for t in range(frames)])
 
 
-def corrupted_frames(seg, regime: str, clean: dict, env, operator: str = "erase"
+def corrupted_frames(seg, regime: str, clean: dict, env, operator: str | Operator = "erase"
                      ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """({sensor: float (L, 3, H, W)}, state (L, 33)): the segment's frames under ``regime`` (module docstring).
     The state is the clean one except for RealDistractor, whose replay may differ physically (a bumped object)."""
@@ -153,9 +156,12 @@ def const_mse(const: torch.Tensor | None, gt: torch.Tensor, mask: torch.Tensor, 
 
 
 def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], out: str | Path,
-               progress: bool = True, operator: str = "erase",
+               progress: bool = True, operator: str | Operator = "erase",
                const: Mapping[ConstKey, torch.Tensor] | None = None) -> list[dict]:
     """Evaluate every missing (policy, segment, regime) record; returns the records written now.
+
+    ``operator``: a name, ``module:function`` or callable (``corruption.get_operator``); records store its
+    ``corruption.operator_id``, and a run refuses to resume into records of another.
 
     ``const``: the constant baseline {(task, segment name): (H', A) chunk, H' >= every policy's chunk}
     (``baselines.train_constants`` of the training demos); None leaves ``mse_const`` null (with a warning).
@@ -165,9 +171,10 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
 
     import egr_ms.envs  # noqa: F401
 
+    op, op_id = get_operator(operator), operator_id(operator)
     results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
     for pol in policies:
-        check_settings(results.records, pol.ckpt_id, {"operator": operator}, results.path)
+        check_settings(results.records, pol.ckpt_id, {"operator": op_id}, results.path)
         check_segment_targets(results.records, pol.ckpt_id, results.path)
     written: list[dict] = []
     warned = False
@@ -192,10 +199,10 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                 env_task = seg.task
             clean = replay_frames(env.unwrapped, seg)
             full_views = float_views(clean["images"], layout.SENSORS)
-            corrupt = {r: corrupted_frames(seg, r, clean, env.unwrapped, operator)
+            corrupt = {r: corrupted_frames(seg, r, clean, env.unwrapped, op)
                        for r in dict.fromkeys(r for _, r in todo)}
             for pol in dict.fromkeys(p for p, _ in todo):
-                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], operator,
+                for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], op_id,
                                      const):
                     results.append(rec)
                     written.append(rec)
@@ -221,6 +228,7 @@ def _warn_const(const: Mapping[ConstKey, torch.Tensor] | None, pairs: Sequence[t
 
 def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str],
               operator: str = "erase", const: Mapping[ConstKey, torch.Tensor] | None = None) -> list[dict]:
+    """Records of one policy on one segment's regimes; ``operator``: the operator's identity (``operator_id``)."""
     cfg = pol.runner.cfg
     n = seg.length
     gt, mask = target_chunks(seg.actions, n, cfg.chunk, end=n)

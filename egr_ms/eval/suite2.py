@@ -2,7 +2,8 @@
 
 A trial restores the segment's snapshot in a rebuilt scene (``demos.benchmark.restore``), places distractors for
 RealDistractor, then alternates: the policy sees the current frame, with the regime's sensors blacked out by the
-evaluation operator (a fresh draw per frame and sensor), predicts a chunk of H actions, and the env executes the
+evaluation operator (a fresh draw per frame and sensor; ``Suite2Config.operator`` picks another, and a stateful one
+starts afresh per trial and sensor, ``corruption.Operator``), predicts a chunk of H actions, and the env executes the
 first ``stride`` of them (default H / 2: 8 of the quick profile's 16, 16 of the paper's 32, pi0.5's practice of
 executing a prefix of the chunk open-loop before replanning), until segment success or the horizon budget.
 Metrics (success, EC, Dist) are defined in ``rollout``.
@@ -33,6 +34,7 @@ import numpy as np
 import torch
 
 from egr_ms import layout
+from egr_ms.corruption import Operator, get_operator, operator_id, start_sequence
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.policies import ENV_IMAGE_SIZES, Policy, float_views, predict_rows
 from egr_ms.eval.results import SUITE2_FILE, SUITE2_KEY, JsonlLog, check_settings
@@ -49,9 +51,12 @@ class Suite2Config:
     vector: str = "auto"  # auto (async for num_envs > 1) | sync | async
     record: bool = False  # write the views the policy saw, one video per trial
     max_task_envs: int = 3  # ManiSkill envs kept per process (one per task)
-    operator: str = "erase"  # evaluation corruption (regimes.OPERATORS): erase (Table 3), blur or color (the probe)
+    # evaluation corruption (corruption.get_operator): erase (Table 3), blur or color (the probe), another registered
+    # name, a "module:function" reference or a callable; records store its corruption.operator_id
+    operator: str | Operator = "erase"
 
     def __post_init__(self):
+        get_operator(self.operator)  # an unknown name or a bad reference fails here, before any env starts
         if self.trials < 1 or self.num_envs < 1:
             raise ValueError(f"trials and num_envs must be >= 1, got {self.trials}, {self.num_envs}")
         if self.stride is not None and self.stride < 1:
@@ -76,15 +81,17 @@ class _Live:
     mask: torch.Tensor  # (M,) sensors to corrupt, over layout.SENSORS
     noise: torch.Generator
     corrupt: torch.Generator
+    operators: dict[str, Operator]  # {sensor: operator} of this trial (a stateful operator's state starts here)
     instruction: str = ""
     frames: list[np.ndarray] = field(default_factory=list)  # --record: the views the policy saw
 
 
-def _start(seg, regime: str, trial: int) -> tuple[_Live, TrialSpec]:
+def _start(seg, regime: str, trial: int, operator: Operator) -> tuple[_Live, TrialSpec]:
     seed = rg.stable_seed(seg.id, trial)
     live = _Live(seg, regime, trial, seed, rg.regime_mask(seg, regime),
                  torch.Generator().manual_seed(rg.stable_seed("noise", seed)),
-                 torch.Generator().manual_seed(rg.stable_seed("corrupt", seed, regime)))
+                 torch.Generator().manual_seed(rg.stable_seed("corrupt", seed, regime)),
+                 start_sequence(operator, layout.SENSORS))
     d = rg.DISTRACTORS
     spec = TrialSpec(seg, regime, trial, rg.distractor_seed(seed) if regime == "RealDistractor" else None,
                      (d.where, d.camera, d.count))
@@ -134,7 +141,8 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     try:
         for pol in policies:
             stride = stride_for(pol, cfg)
-            check_settings(results.records, pol.ckpt_id, {"stride": stride, "operator": cfg.operator}, results.path)
+            check_settings(results.records, pol.ckpt_id, {"stride": stride, "operator": operator_id(cfg.operator)},
+                           results.path)
             todo = [(s, r, k) for s, r in pairs for k in range(cfg.trials)
                     if not results.done((pol.ckpt_id, s.id, r, k))]
             todo.sort(key=lambda x: (x[0].task, x[0].id, x[1], x[2]))  # trials of a task together: envs are reused
@@ -163,11 +171,12 @@ def _run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, o
     queue, slots = deque(todo), [None] * n
     obs = None
     sensors, chunk, adim = pol.runner.sensors, pol.runner.cfg.chunk, pol.runner.cfg.action_dim
+    operator = get_operator(cfg.operator)
     while queue or any(s is not None for s in slots):
         specs, mask = [None] * n, np.zeros(n, dtype=bool)
         for i in range(n):
             if slots[i] is None and queue:
-                slots[i], specs[i] = _start(*queue.popleft())
+                slots[i], specs[i] = _start(*queue.popleft(), operator)
                 mask[i] = True
         if mask.any():
             obs, info = venv.reset(options={"trials": specs, "reset_mask": mask})
@@ -179,7 +188,7 @@ def _run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, o
         for j, i in enumerate(active):
             live = slots[i]
             row = rg.corrupt_views({s: v[j: j + 1] for s, v in views.items()}, live.mask, layout.SENSORS,
-                                   live.corrupt, operator=cfg.operator)
+                                   live.corrupt, operator=live.operators)
             rows.append(row)
             noise.append(torch.randn((1, chunk, adim), generator=live.noise))
             if cfg.record:
@@ -204,7 +213,7 @@ def _record(pol: Policy, live: _Live, result: dict, stride: int, cfg: Suite2Conf
                kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=live.regime, trial=live.trial, seed=live.seed,
                stride=stride,
                corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m],
-               operator=cfg.operator, **result)
+               operator=operator_id(cfg.operator), **result)
     if cfg.record and live.frames:
         name = f"{seg.id}__{live.regime}__t{live.trial:03d}.mp4"
         rec["video"] = str(write_video(out / "videos" / pol.name / name, live.frames, fps=20.0 / stride)
