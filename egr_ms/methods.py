@@ -91,7 +91,7 @@ class Method:
         return self.trains is not None
 
     def resolve_loss(self) -> LossFn:
-        """The loss callable (a reference is imported here, once per call site's need)."""
+        """The loss callable; a ``module:function`` reference is imported here (on first use)."""
         loss = load_reference(self.loss, f"method {self.name}'s loss") if isinstance(self.loss, str) else self.loss
         if not callable(loss):
             raise ValueError(f"method {self.name}'s loss {self.loss!r} is not callable")

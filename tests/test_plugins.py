@@ -187,6 +187,19 @@ def test_salt_pepper_suite2_is_deterministic_given_the_seed(policies, segments, 
 
 
 # ------------------------------------------------------------------ a method
+def test_every_registered_method_resolves_and_its_flags_train_it_under_its_name():
+    from egr_ms.profiles import STUDY_METHODS
+    from egr_ms.train.__main__ import parse_config
+
+    assert list(STUDY_METHODS) == ["vanilla", "moddrop", "egr", "augment", "egr_uniform"]  # the study's runs
+    assert methods.method_order(STUDY_METHODS) == ["vanilla", "moddrop", "augment", "egr_uniform", "egr"]
+    for name, flags in STUDY_METHODS.items():
+        m = methods.get_method(name)
+        assert callable(methods.get_method(m.trains or name).resolve_loss())
+        _, cfg, _, out = parse_config([*flags, "--profile", "smoke"])
+        assert cfg.method == (m.trains or name) and out == f"runs/smoke/train/{name}"
+
+
 @pytest.fixture
 def toy_method():
     m = methods.register_method(methods.Method("toy_l1", toy_loss, "toy L1", ("--toy-l1",),
