@@ -492,7 +492,7 @@ class FlowPolicy(nn.Module):
     def forward(self, batch: Mapping, generator: torch.Generator | None = None):
         """Vanilla flow-matching loss of a collated batch (see ``egr_ms.objective`` for the batch keys).
 
-        Returns (loss, metrics); ``objective.training_loss`` adds ModDrop and EGR on top of the same pieces.
+        Returns (loss, metrics); ``methods.training_loss`` adds ModDrop and EGR on top of the same pieces.
         """
         actions = batch["actions"]
         noise = randn(actions.shape, generator, actions.device)

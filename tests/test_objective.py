@@ -6,8 +6,8 @@ import pytest
 import torch
 
 from egr_ms.corruption import training_erasure
+from egr_ms.methods import trainable_names, training_loss
 from egr_ms.objective import (
-    METHODS,
     EGRConfig,
     ModDropConfig,
     corrupted_velocity,
@@ -17,7 +17,6 @@ from egr_ms.objective import (
     regulariser_weights,
     sample_sensor,
     sample_sensor_subset,
-    training_loss,
 )
 from egr_ms.policy import (
     FlowPolicy,
@@ -210,7 +209,7 @@ def test_skipping_zero_weight_rows_and_reencoding_change_nothing(estimator):
 def test_training_loss_metrics_and_methods():
     pol = policy()
     batch = egr_batch()
-    for method in METHODS:
+    for method in trainable_names():
         loss, metrics = training_loss(pol, batch, method, EGRConfig(), torch.Generator().manual_seed(0))
         assert torch.isfinite(loss) and metrics["loss"] == pytest.approx(loss.item())
         assert {"L_flow", "L_inv", "L_suff", "corrupted_passes", "corrupted_rows"} <= set(metrics)
