@@ -34,6 +34,12 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   # a multi-GB CUDA build; torch==2.13.0 takes the CPU wheel.
   pip_install "torch==2.13.0"
   pip_install -e ".[dev]"
+  # The [lerobot] extra (LeRobot export and its load test), with --no-deps: lerobot-dataset 0.4.4 caps
+  # huggingface-hub < 0.36, opencv-python-headless < 4.13, packaging < 26 and setuptools < 81, and pip would
+  # downgrade those under the simulator stack. This set, pinned, is the one the tests ran with.
+  pip_install --no-deps lerobot-dataset==0.4.4 torchvision==0.28.0 datasets==4.1.1 pyarrow==26.0.1 av==15.1.0 \
+    pandas==3.1.2 jsonlines==4.0.0 attrs==26.1.0 deepdiff==8.6.2 orderly-set==5.5.0 dill==0.4.0 \
+    multiprocess==0.70.16 xxhash==4.1.0 termcolor==3.4.0
   touch "$STAMP"
 fi
 

@@ -25,6 +25,7 @@ from egr_ms.envs.robot import CONTROL_MODES, MobileBimanual
 from egr_ms.envs.robot_urdf import ROBOT_UID
 from egr_ms.envs.tactile_pad import TactilePad
 
+CONTROL_FREQ = 20  # Hz, control steps per second (the demos' frame rate)
 CAMERA_FIELDS = ("width", "height", "fov", "near", "far", "pose", "shader_pack")
 
 
@@ -69,7 +70,7 @@ class BimanualEnv(BaseEnv):
 
     @property
     def _default_sim_config(self):
-        return SimConfig(sim_freq=100, control_freq=20)
+        return SimConfig(sim_freq=100, control_freq=CONTROL_FREQ)
 
     @property
     def _default_human_render_camera_configs(self):
