@@ -40,6 +40,9 @@ if [ ! -f "$STAMP" ] || [ pyproject.toml -nt "$STAMP" ]; then
   pip_install --no-deps lerobot-dataset==0.4.4 torchvision==0.28.0 datasets==4.1.1 pyarrow==26.0.1 av==15.1.0 \
     pandas==3.1.2 jsonlines==4.0.0 attrs==26.1.0 deepdiff==8.6.2 orderly-set==5.5.0 dill==0.4.0 \
     multiprocess==0.70.16 xxhash==4.1.0 termcolor==3.4.0
+  # openpi's client, the reference of the websocket policy protocol that tests/test_remote.py checks egr_ms.wire
+  # and egr_ms.serve against; it pins numpy < 2, but what it uses works on numpy 2 (measured), so --no-deps.
+  pip_install --no-deps openpi-client==0.1.2
   touch "$STAMP"
 fi
 

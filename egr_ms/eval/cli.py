@@ -93,7 +93,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ckpt", action="append", default=None, metavar="[NAME=]PATH",
-                   help="a checkpoint (policy.pt); repeat for several methods (default: every "
+                   help="a checkpoint (policy.pt), or ws://HOST:PORT, a policy served over openpi's websocket "
+                        "protocol (python -m egr_ms.serve); repeat for several methods (default: every "
                         "runs/<profile>/train/<method>/policy.pt, where `python -m egr_ms.train` writes them)")
     p.add_argument("--profile", default="quick", help="the run folder of the defaults: runs/<profile>/")
     p.add_argument("--suite", choices=["1", "2", "all"], default="all")

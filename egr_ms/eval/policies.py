@@ -1,7 +1,8 @@
 """The checkpoints an evaluation compares: loading, naming, checks against the envs, and batched prediction.
 
 A method's name is ``PolicyRunner.method`` (vanilla, moddrop, egr, augment), ``egr_uniform`` for EGR trained with
-``gating="uniform"`` (the ablation), or the NAME of ``--ckpt NAME=PATH``. Records carry both the name and the
+``gating="uniform"`` (the ablation), or the NAME of ``--ckpt NAME=PATH``. A PATH of the form ``ws://HOST:PORT`` is a
+policy server (openpi's websocket protocol, ``eval.remote``). Records carry both the name and the
 checkpoint's content hash (``ckpt_id``), so a retrained checkpoint never resumes into another one's results.
 
 Batch invariance. On the CPU, torch's matrix kernels give a row of a batch of 1 or 2 slightly different round-off
@@ -40,7 +41,7 @@ class Policy:
     name: str  # method name in the tables
     path: str
     ckpt_id: str  # content hash (results.file_id)
-    runner: PolicyRunner
+    runner: PolicyRunner  # or eval.remote.RemoteRunner (the same inference interface)
 
     @property
     def chunk(self) -> int:
@@ -82,12 +83,15 @@ def check_env_compatible(runner: PolicyRunner, path: str | os.PathLike) -> None:
 
 def load_policies(specs: Sequence[str], device: str = "cpu") -> list[Policy]:
     """Load every ``--ckpt`` argument, checked against the envs; two checkpoints may not share a name."""
+    from egr_ms.eval.remote import RemoteRunner, is_url
+
     out: list[Policy] = []
     for spec in specs:
         name, path = parse_ckpt(spec)
-        runner = PolicyRunner.load(path, device)
+        runner = RemoteRunner(path) if is_url(path) else PolicyRunner.load(path, device)
         check_env_compatible(runner, path)
-        out.append(Policy(name or method_name(runner), str(path), file_id(path), runner))
+        ckpt_id = runner.ckpt_id if is_url(path) else file_id(path)
+        out.append(Policy(name or method_name(runner), str(path), ckpt_id, runner))
     names = [p.name for p in out]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
@@ -103,13 +107,14 @@ def float_views(images: Mapping[str, torch.Tensor], sensors: Sequence[str]) -> d
 def predict_rows(runner: PolicyRunner, images: Mapping[str, torch.Tensor], state: torch.Tensor,
                  instructions: Sequence[str], noise: torch.Tensor, max_rows: int = MAX_ROWS) -> torch.Tensor:
     """(B, chunk, A) actions for B rows of float views (B, 3, H, W), raw states (B, 33) and noise (B, chunk, A), in
-    calls of at most ``max_rows`` rows, each padded to ``MIN_ROWS`` (batch invariance)."""
-    b = state.shape[0]
+    calls of at most ``max_rows`` rows, each padded to ``MIN_ROWS`` (batch invariance; a runner's ``min_rows``, where
+    it has one, overrides it: a policy server pads its own calls)."""
+    b, min_rows = state.shape[0], getattr(runner, "min_rows", MIN_ROWS)
     outs = []
     for lo in range(0, b, max_rows):
         rows = slice(lo, min(b, lo + max_rows))
         n = rows.stop - rows.start
-        pad = max(0, MIN_ROWS - n)
+        pad = max(0, min_rows - n)
 
         def padded(x: torch.Tensor, rows=rows, pad=pad) -> torch.Tensor:
             x = x[rows]
