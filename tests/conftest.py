@@ -18,3 +18,24 @@ def one_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(n)
+
+
+@pytest.fixture(scope="session")
+def benchmark_of(tmp_path_factory):
+    """``benchmark_of(ids)``: a benchmark folder holding only those segments of the shipped benchmark (its
+    snapshots file linked, not copied)."""
+    import json
+    import os
+
+    from egr_ms.demos.benchmark import PACKAGE_DIR
+
+    def make(ids):
+        out = tmp_path_factory.mktemp("bench")
+        data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
+        data["segments"] = [s for s in data["segments"] if s["id"] in ids]
+        assert {s["id"] for s in data["segments"]} == set(ids), f"segments {ids} are not all in the benchmark"
+        (out / "benchmark.json").write_text(json.dumps(data))
+        os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
+        return out
+
+    return make

@@ -2,7 +2,6 @@
 resume after an interruption, the report from fixture records, and the CLI's errors."""
 
 import json
-import os
 from dataclasses import replace
 
 import cv2
@@ -36,16 +35,9 @@ def ckpt(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def press_bench(tmp_path_factory):
+def press_bench(benchmark_of):
     """A benchmark folder holding only the two PressButton release segments (the shipped snapshots file)."""
-    from egr_ms.demos.benchmark import PACKAGE_DIR
-
-    out = tmp_path_factory.mktemp("bench")
-    data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
-    data["segments"] = [s for s in data["segments"] if s["id"] in PRESS]
-    (out / "benchmark.json").write_text(json.dumps(data))
-    os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
-    return out
+    return benchmark_of(PRESS)  # conftest.py
 
 
 def _one_of_each_kind():

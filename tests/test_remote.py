@@ -48,14 +48,9 @@ def served(tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def press_bench(tmp_path_factory):
+def press_bench(benchmark_of):
     """A benchmark folder holding one PressButton segment of the shipped benchmark."""
-    out = tmp_path_factory.mktemp("bench")
-    data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
-    data["segments"] = [s for s in data["segments"] if s["id"] == PRESS]
-    (out / "benchmark.json").write_text(json.dumps(data))
-    os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
-    return out
+    return benchmark_of([PRESS])  # conftest.py
 
 
 def _observation(seed: int = 0) -> tuple[dict, np.ndarray]:

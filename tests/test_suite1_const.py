@@ -3,7 +3,6 @@ hand-computed masks, means, fallback and MSEs, the CLI's --train-data wiring, an
 
 import json
 import logging
-import os
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -154,16 +153,9 @@ def test_training_demos_load_without_the_simulator(tmp_path):
 
 # ------------------------------------------------------------------ the CLI end to end
 @pytest.fixture(scope="module")
-def press_bench(tmp_path_factory):
+def press_bench(benchmark_of):
     """A benchmark folder holding one press segment of the shipped benchmark."""
-    from egr_ms.demos.benchmark import PACKAGE_DIR
-
-    out = tmp_path_factory.mktemp("bench")
-    data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
-    data["segments"] = [s for s in data["segments"] if s["id"] == PRESS]
-    (out / "benchmark.json").write_text(json.dumps(data))
-    os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
-    return out
+    return benchmark_of([PRESS])  # conftest.py
 
 
 def test_cli_writes_mse_const_from_train_data_or_null(press_bench, tmp_path, caplog, capsys):
