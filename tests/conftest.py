@@ -25,14 +25,25 @@ def one_thread():
     torch.set_num_threads(n)
 
 
-@pytest.fixture(scope="module")
-def press_bench(tmp_path_factory):
-    """A benchmark folder holding only the two PressButton release segments ``PRESS`` (the shipped snapshots)."""
+@pytest.fixture(scope="session")
+def benchmark_of(tmp_path_factory):
+    """``benchmark_of(ids)``: a benchmark folder holding only those segments of the shipped benchmark (its
+    snapshots file linked, not copied)."""
     from egr_ms.demos.benchmark import PACKAGE_DIR
 
-    out = tmp_path_factory.mktemp("bench")
-    data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
-    data["segments"] = [s for s in data["segments"] if s["id"] in PRESS]
-    (out / "benchmark.json").write_text(json.dumps(data))
-    os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
-    return out
+    def make(ids):
+        out = tmp_path_factory.mktemp("bench")
+        data = json.loads((PACKAGE_DIR / "benchmark.json").read_text())
+        data["segments"] = [s for s in data["segments"] if s["id"] in ids]
+        assert {s["id"] for s in data["segments"]} == set(ids), f"segments {ids} are not all in the benchmark"
+        (out / "benchmark.json").write_text(json.dumps(data))
+        os.symlink(PACKAGE_DIR / "snapshots.h5", out / "snapshots.h5")
+        return out
+
+    return make
+
+
+@pytest.fixture(scope="module")
+def press_bench(benchmark_of):
+    """A benchmark folder holding only the two PressButton release segments ``PRESS`` (the shipped snapshots)."""
+    return benchmark_of(PRESS)
