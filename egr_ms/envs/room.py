@@ -49,6 +49,9 @@ STANDOFF = 0.35
 QUAD_OBJ = Path(__file__).parent / "assets" / "quad.obj"
 PLAIN_TABLES_ENV = "EGR_PLAIN_TABLES"  # "1": plain table tops, for the control run (scripts/texture_control.sh)
 TABLE_CELLS = (24, 48)  # 2.5 cm cells on the table top (x by y)
+# Where furniture is built, under the floor, out of the way until ``_initialize_episode`` places it (ManiSkill warns
+# about a builder without an initial pose, which it would put at the origin, inside the robot)
+PARKED = (0.0, 0.0, -5.0)
 
 
 def build_room(scene, stripe: float = 0.5) -> list[Actor]:
@@ -101,7 +104,7 @@ def build_compound(scene, name: str, boxes: list[tuple[list[float], list[float]]
         if collision:
             builder.add_box_collision(pose, half_size=half)
         builder.add_box_visual(pose, half_size=half, material=_material(color))
-    builder.initial_pose = sapien.Pose([0, 0, -5])
+    builder.initial_pose = sapien.Pose(PARKED)
     return builder.build_kinematic(name) if body_type == "kinematic" else builder.build_static(name)
 
 

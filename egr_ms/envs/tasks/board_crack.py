@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sapien
 import torch
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
@@ -67,15 +68,15 @@ class BoardCrackEnv(SlideToFeatureTask):
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
         self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
-        color = room.TRAIN_PALETTE["red"]
+        color, parked = room.TRAIN_PALETTE["red"], sapien.Pose(room.PARKED)
         self.board_base = actors.build_box(self.scene, [BOARD_HALF_W, BASE_HALF_L, BASE_HALF_H], color,
-                                           "board_base", body_type="kinematic")
+                                           "board_base", body_type="kinematic", initial_pose=parked)
         for name in HALVES:
             setattr(self, name, actors.build_box(self.scene, [BOARD_HALF_W, TOP_HALF_L, TOP_HALF_H], color, name,
-                                                 body_type="kinematic"))
+                                                 body_type="kinematic", initial_pose=parked))
         # shorter than the plank is wide, so its ends never share a face with the backing's sides
         self.crack = actors.build_box(self.scene, [BOARD_HALF_W - 0.003, CRACK_GAP / 2, 0.0005], CRACK_COLOR, "crack",
-                                      body_type="kinematic", add_collision=False)
+                                      body_type="kinematic", add_collision=False, initial_pose=parked)
 
     def _initialize_episode(self, env_idx: torch.Tensor, options: dict):
         with torch.device(self.device):

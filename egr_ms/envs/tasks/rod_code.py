@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sapien
 import torch
 from mani_skill.utils.building import actors
 from mani_skill.utils.registration import register_env
@@ -67,7 +68,8 @@ class RodCodeEnv(SlideToFeatureTask):
         room.build_room(self.scene)
         self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
         color = room.TRAIN_PALETTE["red"]
-        self.rod = actors.build_box(self.scene, list(ROD_HALF), color, "rod", body_type="kinematic")
+        self.rod = actors.build_box(self.scene, list(ROD_HALF), color, "rod", body_type="kinematic",
+                                    initial_pose=sapien.Pose(room.PARKED))
         half_h = (ROD_TOP - 2 * ROD_HALF[2] - TABLE_TOP) / 2
         self.stand = room.build_compound(self.scene, "stand", [([*STAND_HALF, half_h], [0, y, half_h])
                                                                for y in STAND_Y])
