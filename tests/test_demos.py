@@ -39,7 +39,7 @@ def test_collection_writes_maniskill_layout_with_evidence_and_segments(demos):
             assert rgb.shape[0] == T + 1 and rgb.chunks[0] == 1  # one chunk per frame: random access
         assert g["evidence"].shape == (T + 1, len(layout.SENSORS)) and g["gate"].shape == (T + 1,)
         assert g["focal_area"].shape == g["inter_area"].shape == (T + 1, 3)
-        assert g["env_states/task/segment"].shape == (T + 1,)
+        assert g["env_states/task/segment"].shape == (T + 1, 1)  # (T+1, D) like ManiSkill's own states
         seg = g["segment"][:]
     # segment annotations tile the episode: contiguous, in order, each ending where the next starts
     segs = ep["segments"]

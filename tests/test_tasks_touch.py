@@ -101,7 +101,7 @@ def test_snapshot_restores_the_segment(env):
         servo_pad(u, t, 1)
     assert int(u.segment[0]) == 1
     state = u.get_state_dict()
-    saved, gel = {k: v.clone() for k, v in state["task"].items()}, u.agent.gel_centre().clone()
+    saved, gel = {k: v.clone() for k, v in u._task_state().items()}, u.agent.gel_centre().clone()
     env.reset(seed=3)  # another episode: other colour, feature place, segment 0
     assert int(u.segment[0]) == 0 and not torch.equal(u.task_vars["color"], saved["var/color"])
     u.set_state_dict(state)

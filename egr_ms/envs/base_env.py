@@ -15,6 +15,7 @@ from __future__ import annotations
 import sapien
 import torch
 from mani_skill.envs.sapien_env import BaseEnv
+from mani_skill.utils import common
 from mani_skill.utils.building import actors
 from mani_skill.utils.structs.types import SimConfig
 
@@ -43,6 +44,17 @@ def check_sensor_configs(sensor_configs: dict | None) -> None:
                     raise choice_error(f"field for sensor {key!r}", field, CAMERA_FIELDS)
         elif key not in CAMERA_FIELDS:
             raise choice_error("sensor name or field", key, (*layout.SENSORS, *CAMERA_FIELDS))
+
+
+def as_batch(value, like: torch.Tensor) -> torch.Tensor:
+    """``value`` (numpy or torch) as a tensor of ``like``'s shape (B, *S) on its device.
+
+    ``value`` is either batched, (B, *S) or (B, prod(S)), or one env's, (*S) or (prod(S),), then repeated over the
+    batch: our snapshots (``demos.benchmark``) pass batched tensors, ManiSkill's replay tool one frame of an HDF5
+    file (numpy, no batch axis), and the task's bookkeeping is saved flat, (B, D), but kept (B,) for scalars.
+    """
+    value = common.to_tensor(value, like.device).reshape(-1, *like.shape[1:])
+    return value.expand_as(like) if value.shape[0] == 1 else value
 
 
 class BimanualEnv(BaseEnv):
@@ -100,7 +112,8 @@ class BimanualEnv(BaseEnv):
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
         """ManiSkill's ``set_state_dict``, plus the controller state its ``get_state_dict`` saves (ManiSkill
-        3.0.1 saves e.g. the torso's accumulated target but does not restore it)."""
+        3.0.1 saves e.g. the torso's accumulated target but does not restore it). Values may be batched tensors
+        or one env's numpy arrays (``as_batch``)."""
         super().set_state_dict(state, env_idx)
         saved = state.get("controller")
         if not saved:
@@ -109,7 +122,7 @@ class BimanualEnv(BaseEnv):
             ctrl = self.agent.controller.controllers[uid]
             merged = ctrl.get_state()
             for key, value in ctrl_state.items():
-                value = value.to(merged[key].device)
+                value = as_batch(value, merged[key])
                 if env_idx is None:
                     merged[key] = value.clone()
                 else:

@@ -9,10 +9,12 @@ declare ``SEGMENTS`` and implement ``_load_scene``, ``_initialize_episode`` (cal
 Every step's ``info`` carries, batched: ``success``, ``segment`` (index of the current segment),
 ``segment_success`` (the segment finished at this step), ``evidence`` (B, 4) over
 ``layout.SENSORS``, ``gate`` (B,), ``focal_area`` / ``inter_area`` (B, 3) raw camera areas,
-``tactile_contact``. ``instructions`` holds one language instruction per env.
+``tactile_contact`` (evidence and areas only in obs modes with the cameras' segmentation, such as the
+demonstrations' ``rgb+segmentation``). ``instructions`` holds one language instruction per env.
 
 Snapshots: ``get_state_dict`` adds the task's bookkeeping under ``"task"`` (segment, active arm, colours and
-colour indices, work places ...), so ``set_state_dict`` restores a frame exactly.
+colour indices, work places ..., nested as in an HDF5 file: ``task/color/block``, each (B, D)), so
+``set_state_dict`` restores a frame exactly, from batched tensors or from one frame of a demo file.
 """
 
 from __future__ import annotations
@@ -22,12 +24,12 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 from mani_skill.sensors.camera import CameraConfig
-from mani_skill.utils import sapien_utils
+from mani_skill.utils import common, sapien_utils
 
 from egr_ms import evidence as ev
 from egr_ms import layout
 from egr_ms.envs import room
-from egr_ms.envs.base_env import BimanualEnv
+from egr_ms.envs.base_env import BimanualEnv, as_batch
 from egr_ms.envs.distractors import Distractors, scatter_offsets
 
 SKILLS = ("NAV", "MAN")
@@ -294,7 +296,8 @@ class SegmentedTask(BimanualEnv):
 
     def _get_obs_with_sensor_data(self, info: dict, apply_texture_transforms: bool = True) -> dict:
         obs = super()._get_obs_with_sensor_data(info, apply_texture_transforms)
-        info.update(self._evidence(obs))  # ManiSkill returns this same info dict from step / reset
+        if all("segmentation" in obs["sensor_data"][c] for c in layout.CAMERAS):  # not in obs_mode "rgb"
+            info.update(self._evidence(obs))  # ManiSkill returns this same info dict from step / reset
         info["tactile_contact"] = obs["extra"]["tactile_contact"]
         return obs
 
@@ -368,25 +371,38 @@ class SegmentedTask(BimanualEnv):
 
     # ------------------------------------------------------------------ snapshots
     def _task_state(self) -> dict[str, torch.Tensor]:
-        """Bookkeeping that is not simulator state. Tasks with more (targets, goals) extend it."""
+        """Bookkeeping that is not simulator state, each entry (B, D). Tasks with more (targets, goals) extend it.
+
+        Flat like ManiSkill's own states (``env_states`` (T+1, D) in its trajectory files): its replay tool
+        indexes a frame's state as ``[-1, :]`` and fails on a scalar per env (segment, active arm, colour index).
+        """
         state = {"segment": self.segment, "active_arm": self.active_arm}
         state |= {f"color/{k}": v for k, v in self._colors.items()}
         state |= {f"var/{k}": v for k, v in self.task_vars.items()}
-        return state
+        return {k: v.reshape(self.num_envs, -1) for k, v in state.items()}
 
-    def _set_task_state(self, state: dict[str, torch.Tensor], env_idx: torch.Tensor):
+    def _set_task_state(self, state: dict, env_idx: torch.Tensor):
+        """Restore rows ``env_idx`` from ``state`` (values batched or one env's, flat or not: ``as_batch``)."""
         for key, value in state.items():
-            value = value.to(self.device)
             if key.startswith("color/"):
-                self.set_colors(key[len("color/"):], value[env_idx], env_idx)
+                name = key[len("color/"):]
+                self.set_colors(name, self._batch_like(value, self._colors.get(name))[env_idx], env_idx)
             elif key.startswith("var/"):
-                self.set_var(key[len("var/"):], value[env_idx], env_idx)
+                name = key[len("var/"):]
+                self.set_var(name, self._batch_like(value, self.task_vars.get(name))[env_idx], env_idx)
             else:
-                getattr(self, key)[env_idx] = value[env_idx].to(getattr(self, key).dtype)
+                own = getattr(self, key)
+                own[env_idx] = as_batch(value, own)[env_idx].to(own.dtype)
+
+    def _batch_like(self, value, like: torch.Tensor | None) -> torch.Tensor:
+        """``as_batch`` against the env's tensor; a variable this episode lacks is created as given (batched)."""
+        if like is None:
+            return common.to_tensor(value, self.device)
+        return as_batch(value, like)
 
     def get_state_dict(self):
         state = super().get_state_dict()
-        state["task"] = {k: v.clone() for k, v in self._task_state().items()}
+        state["task"] = _nested({k: v.clone() for k, v in self._task_state().items()})
         return state
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
@@ -396,6 +412,19 @@ class SegmentedTask(BimanualEnv):
         idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx.to(self.device)
         if task is not None:
             self._set_task_state(dict(_flat_items(task)), idx)
+
+
+def _nested(flat: dict) -> dict:
+    """A dict with "/"-joined keys as nested dicts (``color/block`` -> ``{"color": {"block": ...}}``): the layout the
+    state has in an HDF5 file, which ManiSkill's replay tool walks key by key alongside the live state."""
+    tree: dict = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split("/")
+        node = tree
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
+    return tree
 
 
 def _flat_items(tree: dict, prefix: str = ""):
