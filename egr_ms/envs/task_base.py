@@ -301,6 +301,32 @@ class SegmentedTask(BimanualEnv):
         info["tactile_contact"] = obs["extra"]["tactile_contact"]
         return obs
 
+    # ------------------------------------------------------------------ state observations
+    @property
+    def privileged_obs(self) -> bool:
+        """The obs mode carries the task's ground truth (``state``, ``state_dict``; ManiSkill's own test)."""
+        return "state" in self.obs_mode
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        """Privileged task state in the state obs modes, as ManiSkill's tasks give it (image modes: none, so no
+        policy or demo file sees it): ``segment`` (B, 1), ``active_arm`` (B, 2) one-hot, ``<actor>_pose`` (B, 7)
+        of every actor a segment names (focal and interaction), ``work_place_<j>`` (B, 3) of the j-th NAV
+        segment. Tasks add their relative vectors and latches after calling this."""
+        obs = super()._get_obs_extra(info)
+        if not self.privileged_obs:
+            return obs
+        obs["segment"] = self.segment[:, None].float()
+        obs["active_arm"] = torch.nn.functional.one_hot(self.active_arm, len(ARMS)).float()
+        names = dict.fromkeys(n for s in self.SEGMENTS for n in (*s.focal, *s.interaction))
+        obs |= {f"{n}_pose": getattr(self, n).pose.raw_pose for n in names}
+        nav = [k for k, s in enumerate(self.SEGMENTS) if s.skill == "NAV"]
+        obs |= {f"work_place_{j}": self.nav_goal(k) for j, k in enumerate(nav)}
+        return obs
+
+    def tcp_to(self, actor) -> torch.Tensor:
+        """(B, 3) from the active arm's tool centre to ``actor``'s origin."""
+        return actor.pose.p - self.active_tcp()
+
     # ------------------------------------------------------------------ distractors
     PLACEMENTS = ("camera", "surface")
 

@@ -98,3 +98,10 @@ class SlideToFeatureTask(SegmentedTask):
     def _task_metrics(self) -> dict:
         return dict(pad_on_surface=self.pad_on_surface(), pad_to_feature=self.pad_to_feature(),
                     pad_speed=self.pad_speed())
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of the surface's parts and of the feature
+        if self.privileged_obs:
+            gel = self.agent.gel_centre()
+            obs.update(feature_pos=self.feature_xyz(), gel_pos=gel, gel_to_feature=self.feature_xyz() - gel)
+        return obs

@@ -133,3 +133,9 @@ class CrossRoomEnv(SegmentedTask):
         return dict(base_to_goal=self.base_to_work_place(),
                     drawer_pushed=self.drawer_pushed(),
                     tcp_to_drawer=torch.linalg.norm(self.active_tcp() - self.drawer.pose.p, dim=-1))
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of doorway / cabinet / drawer, both work places
+        if self.privileged_obs:
+            obs.update(tcp_to_drawer=self.tcp_to(self.drawer), drawer_pushed=self.drawer_pushed()[:, None])
+        return obs

@@ -105,3 +105,9 @@ class FetchDeliverEnv(SegmentedTask):
                     tcp_to_cup=torch.linalg.norm(self.active_tcp() - self.cup.pose.p, dim=-1),
                     cup_to_tray=torch.linalg.norm(self.cup.pose.p[:, :2] - self.task_vars["tray_xy"], dim=-1),
                     base_to_goal=self.base_to_work_place())
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of counter / cup / table / tray, both work places
+        if self.privileged_obs:
+            obs.update(tcp_to_cup=self.tcp_to(self.cup), cup_to_tray=self.tray.pose.p - self.cup.pose.p)
+        return obs

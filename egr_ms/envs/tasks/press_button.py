@@ -113,3 +113,10 @@ class PressButtonEnv(SegmentedTask):
 
     def _task_metrics(self) -> dict:
         return dict(button_pressed=self.task_vars["pressed"].clone(), press_point_to_button=self._button_distance())
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of console / button, work place
+        if self.privileged_obs:  # the latch: whether the release segment's press happened is not in the poses
+            obs.update(press_point_to_button=self.button.pose.p - self._press_point(),
+                       pressed=self.task_vars["pressed"][:, None].float())
+        return obs

@@ -78,3 +78,9 @@ class PushBlockEnv(SegmentedTask):
 
     def _task_metrics(self) -> dict:
         return dict(block_to_target=self._block_to_target())
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of table / block / target, work place
+        if self.privileged_obs:
+            obs.update(tcp_to_block=self.tcp_to(self.block), block_to_target=self.target.pose.p - self.block.pose.p)
+        return obs

@@ -106,3 +106,9 @@ class ShelfReachEnv(SegmentedTask):
     def _task_metrics(self) -> dict:
         return dict(can_grasped=self.grasped_by_active_arm(self.can), can_pulled=self._pulled(),
                     tcp_to_can=torch.linalg.norm(self.active_tcp() - self.can.pose.p, dim=-1))
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of shelf / can, work place
+        if self.privileged_obs:
+            obs.update(tcp_to_can=self.tcp_to(self.can), can_pulled=self._pulled()[:, None])
+        return obs

@@ -82,3 +82,9 @@ class TidyBlockEnv(SegmentedTask):
     def _task_metrics(self) -> dict:
         return dict(block_grasped=self.grasped_by_active_arm(self.block),
                     tcp_to_block=torch.linalg.norm(self.active_tcp() - self.block.pose.p, dim=-1))
+
+    def _get_obs_extra(self, info: dict) -> dict:
+        obs = super()._get_obs_extra(info)  # segment, arm, poses of table / block / bin, work place
+        if self.privileged_obs:
+            obs.update(tcp_to_block=self.tcp_to(self.block), block_to_bin=self.bin.pose.p - self.block.pose.p)
+        return obs
