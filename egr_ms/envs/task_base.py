@@ -10,7 +10,8 @@ Every step's ``info`` carries, batched: ``success``, ``segment`` (index of the c
 ``segment_success`` (the segment finished at this step), ``evidence`` (B, 4) over
 ``layout.SENSORS``, ``gate`` (B,), ``focal_area`` / ``inter_area`` (B, 3) raw camera areas,
 ``tactile_contact`` (evidence and areas only in obs modes with the cameras' segmentation, such as the
-demonstrations' ``rgb+segmentation``). ``instructions`` holds one language instruction per env.
+demonstrations' ``rgb+segmentation``). ``instructions`` holds one language instruction per env. In the state
+obs modes ``obs["extra"]`` carries the task's privileged state (``_get_obs_extra``); image modes never do.
 
 Snapshots: ``get_state_dict`` adds the task's bookkeeping under ``"task"`` (segment, active arm, colours and
 colour indices, work places ..., nested as in an HDF5 file: ``task/color/block``, each (B, D)), so
