@@ -7,11 +7,13 @@ import numpy as np
 import torch
 
 from egr_ms.choices import check_choice
+from egr_ms.envs import maniskill_logs
 from egr_ms.envs import robot as _robot  # noqa: F401  (registers the agent)
 from egr_ms.envs import sensor_check as _sensor_check  # noqa: F401
 from egr_ms.envs.tasks import TASK_IDS, TASKS, TOUCH_TASK_IDS, segment_kind
 
 SCENE_IDS: tuple[str, ...] = ("EGR-SensorCheck-v0",)
+maniskill_logs.install()
 
 
 def check_task_id(task_id: str) -> str:
