@@ -14,7 +14,7 @@ from egr_ms import layout
 from egr_ms.demos.benchmark import load_benchmark
 from egr_ms.demos.dataset import STATE_DIM
 from egr_ms.eval import cli, regimes, report, stats, tables
-from egr_ms.eval.policies import predict_rows, untrained_checkpoint
+from egr_ms.eval.policies import float_views, predict_rows, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
 from egr_ms.policy import PolicyConfig
 from egr_ms.policy_runner import PolicyRunner
@@ -97,6 +97,15 @@ def test_padded_prediction_is_batch_invariant(ckpt):
     alone = torch.cat([predict_rows(runner, {s: v[i: i + 1] for s, v in imgs.items()}, state[i: i + 1],
                                     ["press the button"], noise[i: i + 1]) for i in range(6)])
     assert torch.equal(together, alone)  # a trial's actions do not depend on who shares its policy call
+    # the suites' views are channels-last (a permute of the envs' uint8 pictures): the same holds for them
+    pics = {s: torch.randint(0, 256, (6, *hw, 3), generator=g, dtype=torch.uint8)
+            for s, hw in zip(TINY.sensors, TINY.image_sizes, strict=True)}
+    views = float_views(pics, TINY.sensors)
+    assert not views[TINY.sensors[0]].is_contiguous()
+    together = predict_rows(runner, views, state, ["press the button"] * 6, noise)
+    alone = torch.cat([predict_rows(runner, {s: v[i: i + 1] for s, v in views.items()}, state[i: i + 1],
+                                    ["press the button"], noise[i: i + 1]) for i in range(6)])
+    assert torch.equal(together, alone)
 
 
 def test_applicable_expands_all_and_names_the_kinds_a_regime_fits():

@@ -108,21 +108,12 @@ def test_served_checkpoint_gives_the_in_process_records(served, press_bench, tmp
     assert s2_here.keys() == s2_there.keys() and {r["ckpt"] for r in s2_there.values()} == {url}
     for key, r in s2_here.items():  # bit-exact: every call of one env is one row here as there (see below)
         assert _without_ckpt(r) == _without_ckpt(s2_there[key])
-    # Suite 1 passes a segment's frames in one batch; in-process that batch's views are channels-last (a permute of
-    # the uint8 pictures), while the server pads each row to MIN_ROWS as a contiguous batch, and the convolutions'
-    # round-off differs with the memory layout (measured: 2.4e-7 on an action, 1.3e-7 relative on an MSE). So the
-    # numbers agree to float tolerance there, every other field exactly.
+    # Suite 1 passes a segment's frames in one batch here and one row per call there: predict_rows gives every
+    # call one memory layout and pads it to MIN_ROWS, so the records are bit-exact too
     s1_here, s1_there = _by_trial(tmp_path / "here" / "suite1.jsonl"), _by_trial(tmp_path / "there" / "suite1.jsonl")
     assert s1_here.keys() == s1_there.keys()
-    floats = {"mse_full", "mse_corrupt", "delta", "ratio"}
     for key, r in s1_here.items():
-        t = s1_there[key]
-        assert {k: v for k, v in _without_ckpt(r).items() if k not in floats} == \
-            {k: v for k, v in _without_ckpt(t).items() if k not in floats}
-        for k in ("mse_full", "mse_corrupt"):
-            assert t[k] == pytest.approx(r[k], rel=1e-6)
-        assert t["delta"] == pytest.approx(r["delta"], abs=1e-6 * r["mse_full"])
-        assert t["ratio"] == pytest.approx(r["ratio"], abs=1e-4)  # percent
+        assert _without_ckpt(r) == _without_ckpt(s1_there[key])
     by = {r["regime"]: r for r in read_jsonl(tmp_path / "there" / "suite1.jsonl")}
     assert by["Clean"]["mse_corrupt"] == by["Clean"]["mse_full"] > 0  # the noise travelled with each call
     assert by["UsefulOnly"]["mse_corrupt"] != by["UsefulOnly"]["mse_full"]

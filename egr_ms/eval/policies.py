@@ -120,7 +120,9 @@ def predict_rows(runner: PolicyRunner, images: Mapping[str, torch.Tensor], state
         pad = max(0, min_rows - n)
 
         def padded(x: torch.Tensor, rows=rows, pad=pad) -> torch.Tensor:
-            x = x[rows]
+            # one memory layout whatever the row count: a slice of channels-last views and a padded copy round
+            # differently in the convolutions (2e-7), which would make a row depend on its call's other rows
+            x = x[rows].contiguous()
             return torch.cat([x, x[:1].expand(pad, *x.shape[1:])]) if pad else x
 
         acts = runner.predict({s: padded(v) for s, v in images.items()}, padded(state),

@@ -15,10 +15,9 @@ Differences from in-process evaluation, by construction of the protocol: one obs
 rows is B round trips; ``min_rows`` = 1, the server pads for batch invariance itself); images travel as uint8, so a
 float view is rounded to the uint8 grid first, which is exact for clean and erased views (black is -1.0 = 0) and
 quantises blurred or colour-shifted ones (``--operator blur|color``); a server that does not accept the noise
-draws its own, so Clean's two passes differ there. Served checkpoints give the in-process numbers where the
-in-process call has one row (Suite 2 with ``--num-envs 1``: bit-exact) and agree to float round-off (~1e-7)
-elsewhere: in-process, a batch of several rows holds channels-last views (a permute of the uint8 pictures) and a
-padded single row a contiguous one, as every server call is, and the convolutions round differently per layout.
+draws its own, so Clean's two passes differ there. Served checkpoints give the in-process records bit for bit
+(Suite 2 with ``--num-envs 1``): ``predict_rows`` makes every call's views contiguous and pads it to ``MIN_ROWS``, on
+both sides, so a row's actions do not depend on the other rows of its call.
 """
 
 from __future__ import annotations
