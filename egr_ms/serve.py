@@ -40,7 +40,7 @@ class CheckpointPolicy:
         self.metadata = dict(protocol=wire.PROTOCOL, name=self.policy.name, ckpt_id=self.policy.ckpt_id,
                              sensors=list(runner.sensors), image_sizes=[list(hw) for hw in runner.cfg.image_sizes],
                              action_horizon=runner.cfg.chunk, action_dim=runner.cfg.action_dim, state_dim=STATE_DIM,
-                             accepts_noise=True, train_data=runner.data)
+                             accepts_noise=True, train_data=runner.data, train_seed=self.policy.train_seed)
 
     def infer(self, obs: dict) -> dict:
         """Actions (H, 12) float32 for one observation; a ValueError naming a missing or malformed key."""

@@ -31,7 +31,7 @@ def ckpt(tmp_path_factory):
     path = tmp_path_factory.mktemp("ckpt") / "policy.pt"
     # perturbed weights: a fresh policy's zero-started modulations make it ignore its observations
     return untrained_checkpoint(path, [s.instruction for s in SEGMENTS], method="egr", policy_config=TINY,
-                                perturb=0.05)
+                                perturb=0.05, seed=3)
 
 
 def _one_of_each_kind():
@@ -197,6 +197,7 @@ def test_suites_run_from_the_cli_and_resume_after_an_interruption(ckpt, press_be
         assert by[sid, "Clean"]["frames"] == 3 and by[sid, "Clean"]["dims"] == layout.relevant_dims("MAN")
     assert {(r["segment"], r["regime"], r["trial"]) for r in s2} == {
         (s, g, k) for s in PRESS for g in ("Clean", "NoUseless", "UsefulOnly") for k in range(2)}
+    assert {r["train_seed"] for r in s1 + s2} == {3}  # the checkpoint's training seed, for seed-level statistics
     for r in s2:
         assert r["method"] == "egr" and r["stride"] == TINY.chunk // 2 and 1 <= r["steps"] <= 40
         assert isinstance(r["success"], bool) and isinstance(r["ec"], bool) and 0 <= r["dist"] < 2

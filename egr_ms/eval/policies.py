@@ -50,6 +50,13 @@ class Policy:
     def chunk(self) -> int:
         return self.runner.cfg.chunk
 
+    @property
+    def train_seed(self) -> int | None:
+        """The training seed (``TrainConfig.seed``: initialisation, batch and noise draws) of the checkpoint; None
+        for a policy that does not say (a remote one). Records carry it, so a report can aggregate over seeds."""
+        seed = self.runner.train_config.get("seed")
+        return None if seed is None else int(seed)
+
 
 def method_name(runner: PolicyRunner) -> str:
     """The registry's name for the checkpoint's training config (``methods.run_name``): its method, or the variant
@@ -158,6 +165,6 @@ def untrained_checkpoint(path: str | os.PathLike, instructions: Sequence[str], m
         return QuantileNormalizer(-torch.ones(dim), torch.ones(dim)).state_dict()
 
     return save_checkpoint(path, model=model.state_dict(), policy_config=asdict(cfg),
-                           train_config=dict(method=method, egr=dict(gating=gating), untrained=True),
+                           train_config=dict(method=method, egr=dict(gating=gating), seed=seed, untrained=True),
                            tokenizer=WordTokenizer.build(list(instructions)).to_dict(),
                            state_norm=identity(STATE_DIM), action_norm=identity(cfg.action_dim), step=0)

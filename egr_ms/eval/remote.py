@@ -9,7 +9,8 @@ on ``python -m egr_ms.export lerobot`` and served by openpi's ``serve_policy.py`
 What the server's metadata may say (``egr_ms.serve`` says all of it): ``action_horizon`` (else the URL must:
 ``ws://HOST:PORT?horizon=H``), ``sensors`` (default all four), ``image_sizes``, ``name`` (the method name when
 ``--ckpt`` gives none), ``ckpt_id`` (the records' checkpoint id; default a hash of the URL and the metadata),
-``accepts_noise`` (then each call carries the evaluation's flow-matching noise), ``train_data``.
+``accepts_noise`` (then each call carries the evaluation's flow-matching noise), ``train_data``, ``train_seed``
+(records carry it; None when absent).
 
 Differences from in-process evaluation, by construction of the protocol: one observation per call (a batch of B
 rows is B round trips; ``min_rows`` = 1, the server pads for batch invariance itself); images travel as uint8, so a
@@ -97,7 +98,8 @@ class RemoteRunner:
         self.cfg = RemoteConfig(chunk=int(horizon), action_dim=int(md.get("action_dim", layout.ACTION_DIM)),
                                 sensors=sensors, image_sizes=tuple(tuple(int(v) for v in hw) for hw in sizes))
         self.method = str(md.get("name", "remote"))
-        self.train_config: dict = {}
+        # what the records need of a training config: the seed, where the server says it
+        self.train_config: dict = {} if md.get("train_seed") is None else {"seed": int(md["train_seed"])}
         self.data = md.get("train_data")  # a folder on the server's machine: Suite 1's constants when it is here too
         self.accepts_noise = bool(md.get("accepts_noise", False))
         self.ckpt_id = str(md.get("ckpt_id") or "remote-" + hashlib.sha256(

@@ -244,11 +244,10 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
         views, state = corrupt[regime]
         cor = frame_mse(predict_rows(pol.runner, pick(views), state, instr, noise), gt, mask, seg.relevant_dims)
         mse_full, mse_corrupt = float(full.mean()), float(cor.mean())
-        out.append(dict(suite=1, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, segment=seg.id,
-                        task=seg.task, kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=regime, frames=n,
-                        chunk=cfg.chunk,
-                        dims=list(seg.relevant_dims), scored_steps=int(mask.sum()), mse_full=mse_full,
-                        mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
+        out.append(dict(suite=1, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, train_seed=pol.train_seed,
+                        segment=seg.id, task=seg.task, kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=regime,
+                        frames=n, chunk=cfg.chunk, dims=list(seg.relevant_dims), scored_steps=int(mask.sum()),
+                        mse_full=mse_full, mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
                         corrupted=list(seg.regimes[regime]), operator=operator))
     return out

@@ -209,7 +209,8 @@ def run_policy(pol: Policy, todo: list, venv, stride: int, cfg: Suite2Config, ou
 
 def _record(pol: Policy, live: _Live, result: dict, stride: int, cfg: Suite2Config, out: Path) -> dict:
     seg = live.seg
-    rec = dict(suite=2, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, segment=seg.id, task=seg.task,
+    rec = dict(suite=2, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, train_seed=pol.train_seed,
+               segment=seg.id, task=seg.task,
                kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=live.regime, trial=live.trial, seed=live.seed,
                stride=stride,
                corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m],
