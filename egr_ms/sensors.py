@@ -2,9 +2,9 @@
 
 The order of ``SENSORS`` is the order the policy, the evidence vector and every per-sensor column use
 (``layout.SENSORS`` is its names). Everything else reads a sensor's facts from here: the robot's camera configs
-(``envs.robot``: only the optics, field of view, clipping planes and pose on the mount, live there), the policy's
-default image sizes (``PolicyConfig.image_sizes``), the images the benchmark envs render (``eval.policies``), and
-the curation filters (``demos.curate``), which ask for a role, never for a name.
+(``envs.robot``: only the optics presets, field of view, clipping planes and pose on the mount, live there), the
+policy's default image sizes (``PolicyConfig.image_sizes``), the images the benchmark envs render
+(``eval.policies``), and the curation filters (``demos.curate``), which ask for a role, never for a name.
 
 Curation roles (paper appendix B): ``head`` must be useful on a kept segment (Filter 2) and is NAV's single useful
 sensor; a ``wrist`` camera is what Filter 3 ablates; ``tactile`` is the touch segments' single useful sensor.
@@ -36,12 +36,19 @@ class Sensor:
     size: tuple[int, int]  # (H, W) rendered pixels
     mount: str  # the robot link it is fixed to (envs.robot_urdf builds these links)
     role: str  # curation role, one of ROLES
+    # its optics preset in envs.robot.CAMERA_OPTICS (pose on the mount, field of view, clipping planes); None: the
+    # preset of its role. A camera with an existing preset is then this one line
+    optics: str | None = None
 
     def __post_init__(self):
         check_choice(f"kind of sensor {self.name!r}", self.kind, KINDS)
         check_choice(f"curation role of sensor {self.name!r}", self.role, ROLES)
         if len(self.size) != 2 or min(self.size) < 1:
             raise ValueError(f"sensor {self.name!r}: size must be (H, W) with positive entries, got {self.size}")
+
+    @property
+    def optics_preset(self) -> str:
+        return self.optics or self.role
 
 
 SENSORS: tuple[Sensor, ...] = (

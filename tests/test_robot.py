@@ -212,3 +212,29 @@ def test_tcp_pose_in_base_matches_pose_algebra(env):
         assert torch.allclose(ours[:, :3], ref[:, :3], atol=1e-5)
         # q and -q are the same rotation
         assert torch.allclose(ours[:, 3:] * torch.sign(ours[:, 3:4]), ref[:, 3:] * torch.sign(ref[:, 3:4]), atol=1e-5)
+
+
+CHEST_CAMERA = """
+import egr_ms.sensors as S
+chest = S.Sensor("chest", "camera", (48, 48), mount="torso_link", role="head", optics="head")
+S.SENSORS = (*S.SENSORS[:3], chest, S.SENSORS[3])  # before anything else reads the registry
+S.BY_NAME = {s.name: s for s in S.SENSORS}
+import gymnasium as gym
+import egr_ms.envs  # noqa: F401
+from egr_ms import layout
+env = gym.make("EGR-PressButton-v0", num_envs=1, obs_mode="rgb+segmentation")
+obs, info = env.reset(seed=0)
+assert layout.SENSORS == ("head", "left_wrist", "right_wrist", "chest", "tactile"), layout.SENSORS
+assert tuple(obs["sensor_data"]["chest"]["rgb"].shape) == (1, 48, 48, 3)
+assert obs["sensor_data"]["chest"]["rgb"].float().std() > 0  # it sees the room
+assert tuple(info["evidence"].shape) == (1, 5)  # one evidence column per sensor, the new one included
+print("ok")
+"""
+
+
+def test_a_camera_with_an_existing_optics_preset_is_one_registry_line():
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-c", CHEST_CAMERA], capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]

@@ -8,7 +8,8 @@ Control modes (action layout in ``egr_ms.layout``):
 Sensors: ``head`` (torso, forward and down), ``left_wrist`` and ``right_wrist`` (on the hands, looking along
 the approach axis past the fingertips), all RGB + segmentation at 64x64 by default, and ``tactile``: a depth
 camera inside the right gripper's fingertip pad (32x32) whose picture ``egr_ms.envs.tactile`` turns into a
-GelSight-style image. Their names, sizes and mounts come from ``egr_ms.sensors``; ``CAMERA_OPTICS`` adds the optics.
+GelSight-style image. Their names, sizes and mounts come from ``egr_ms.sensors``; ``CAMERA_OPTICS`` holds the
+optics presets.
 """
 
 from __future__ import annotations
@@ -85,16 +86,16 @@ HEAD_FOV = 1.0  # rad (57 deg): wide enough for the room ahead, narrow enough th
 WRIST_QUAT = _camera_quat(0.3)  # along the approach axis, tilted back toward the base: the view covers the
 # gripper's work space, not the room ahead (driving up to furniture, the wrists see it only on arrival)
 _WRIST_OPTICS = dict(pose=sapien.Pose([U.WRIST + U.HAND + 0.001, 0, 0.035], WRIST_QUAT), fov=1.2, near=0.01, far=5)
-# Per sensor of the registry (egr_ms.sensors: name, size, mount): its pose on the mount link and its optics
+# Optics presets (egr_ms.sensors: a sensor's ``optics``, by default its role): the camera's pose on its mount link,
+# field of view and clipping planes
 CAMERA_OPTICS: dict[str, dict] = {
     "head": dict(pose=sapien.Pose(), fov=HEAD_FOV, near=0.05, far=12),
-    "left_wrist": _WRIST_OPTICS,
-    "right_wrist": _WRIST_OPTICS,
+    "wrist": _WRIST_OPTICS,
     "tactile": dict(pose=sapien.Pose(), fov=TACTILE_FOV, near=TACTILE_NEAR, far=TACTILE_FAR, shader_pack="default"),
 }
-_missing = [s.name for s in sensors.SENSORS if s.name not in CAMERA_OPTICS]
+_missing = [s.name for s in sensors.SENSORS if s.optics_preset not in CAMERA_OPTICS]
 if _missing:
-    raise ValueError(f"sensors {_missing} of egr_ms.sensors have no optics in envs.robot.CAMERA_OPTICS")
+    raise ValueError(f"sensors {_missing} of egr_ms.sensors name optics presets envs.robot.CAMERA_OPTICS lacks")
 
 
 @register_agent()
@@ -121,9 +122,9 @@ class MobileBimanual(BaseAgent):
     # ------------------------------------------------------------------ sensors
     @property
     def _sensor_configs(self):
-        # name, size and mount from the sensor registry; the optics from CAMERA_OPTICS
-        return [CameraConfig(s.name, width=s.size[1], height=s.size[0], entity_uid=s.mount, **CAMERA_OPTICS[s.name])
-                for s in sensors.SENSORS]
+        # name, size and mount from the sensor registry; the optics from its CAMERA_OPTICS preset
+        return [CameraConfig(s.name, width=s.size[1], height=s.size[0], entity_uid=s.mount,
+                             **CAMERA_OPTICS[s.optics_preset]) for s in sensors.SENSORS]
 
     # ------------------------------------------------------------------ controllers
     @property
