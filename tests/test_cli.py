@@ -1,6 +1,7 @@
 """The commands' main() functions on tiny inputs."""
 
 import json
+import os
 
 import cv2
 import pytest
@@ -54,3 +55,25 @@ def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files
     pipeline.main(["--out", str(out), "--results", str(results), "--stages", "publish"])
     assert not (results / "train" / "egr" / "metrics.csv").exists() and (results / "NOTES.md").exists()
     assert (results / "report" / "study.md").exists()
+
+
+def test_the_three_user_commands_chain_with_their_default_folders(tmp_path):
+    """collect -> train -> eval with size options only: train reads collect's demos/train, eval the policies under
+    train's runs/<profile>/train/ and writes runs/<profile>/eval."""
+    import subprocess
+    import sys
+
+    def run(*argv: str) -> None:
+        r = subprocess.run([sys.executable, "-m", *argv], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=900, env=dict(os.environ, OMP_NUM_THREADS="1"))
+        assert r.returncode == 0, f"{' '.join(argv)} failed:\n{r.stderr[-3000:]}"
+
+    run("egr_ms.collect", "--task", "EGR-PressButton-v0", "--episodes", "1", "--num-workers", "1")
+    run("egr_ms.train", "--egr", "--profile", "smoke", "--steps", "5")
+    run("egr_ms.eval", "--regime", "UsefulOnly", "--profile", "smoke", "--segments", "1", "--kinds", "MAN",
+        "--trials", "1", "--quiet")
+    runs = tmp_path / "runs" / "smoke"
+    assert (runs / "train" / "egr" / "policy.pt").exists()
+    for suite in ("suite1", "suite2"):
+        recs = [json.loads(line) for line in (runs / "eval" / f"{suite}.jsonl").read_text().splitlines()]
+        assert recs and {(r["method"], r["regime"], r["kind"]) for r in recs} == {("egr", "UsefulOnly", "MAN")}
