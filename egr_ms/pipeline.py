@@ -2,7 +2,13 @@
 
 Usage:
     python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force] [--stages a,b]
-                              [--results results/<profile>] [--quiet]
+                              [--results results/<profile>] [--quiet] [--train-seed K] [--methods a,b]
+
+Seeds as shards: ``--train-seed K`` trains and evaluates every run (``--methods``: a subset of the study's methods)
+with training seed K (initialisation, batch and noise draws; the same demos and benchmark) in
+``train/<method>_seed<K>``, ``eval/...`` and ``probe/...`` (K = 0: ``<method>``), reports it in ``report/seed<K>``
+and publishes its small files beside the other seeds'. Shards of one run folder can run one after another on one
+machine or on several machines whose ``<stage>/<method>_seed<K>`` folders are then copied into one.
 
 Stages, in order:
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
@@ -34,7 +40,7 @@ import json
 import os
 import time
 from collections.abc import Callable
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 from egr_ms.choices import check_choice
@@ -99,8 +105,9 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
 
 
 def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
-    """Run ``command(name) -> argv`` for every study method, ``profile.parallel_runs`` processes at a time (one
-    thread each), logging to ``out/<stage>/<name>/<stage>.log``; a method whose ``command`` is None is done.
+    """Run ``command(run) -> argv`` for every run of the profile (``Profile.runs``: a study method at the training
+    seed), ``profile.parallel_runs`` processes at a time (one thread each), logging to
+    ``out/<stage>/<run>/<stage>.log``; a run whose ``command`` is None is done.
 
     Each run reports its progress bar to ``out/<stage>/<name>/progress.json`` (``egr_ms.progress``), and this
     process draws one live line per run from them; a line is also printed as each run starts and ends."""
@@ -108,7 +115,6 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
     import sys
     from concurrent.futures import ThreadPoolExecutor
 
-    from egr_ms.profiles import STUDY_METHODS
     from egr_ms.progress import ENV_VAR, follow
 
     progress_files = {}
@@ -131,7 +137,7 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
         return name, code
 
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
-        futures = [pool.submit(run, name) for name in STUDY_METHODS]
+        futures = [pool.submit(run, name) for name in profile.runs]
         follow(progress_files, lambda: not all(f.done() for f in futures))
         codes = dict(f.result() for f in futures)
     failed = [n for n, c in codes.items() if c != 0]
@@ -147,15 +153,16 @@ def tqdm_write(line: str) -> None:
 
 
 def stage_train(out: Path, profile: Profile) -> Path:
-    """Every study method; a run whose ``checkpoint.pt`` exists resumes, a finished one (``policy.pt``) is skipped."""
+    """Every run (study method) at the profile's training seed; a run whose ``checkpoint.pt`` exists resumes, a
+    finished one (``policy.pt``) is skipped."""
     from egr_ms.profiles import STUDY_METHODS
 
     def command(name: str):
         run_dir = out / "train" / name
         if (run_dir / "policy.pt").exists():
             return None
-        argv = ["-m", "egr_ms.train", *STUDY_METHODS[name], "--profile", profile.name,
-                "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
+        argv = ["-m", "egr_ms.train", *STUDY_METHODS[profile.runs[name]], "--profile", profile.name,
+                "--seed", str(profile.train.seed), "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
         return argv + ["--resume"] if (run_dir / "checkpoint.pt").exists() else argv
 
     _run_methods(out, profile, "train", command)
@@ -175,13 +182,15 @@ def _evaluate_methods(out: Path, profile: Profile, stage: str, flags: list[str],
     def command(name: str):
         if (out / stage / name / "done.json").exists():
             return None
-        return ["-m", "egr_ms.eval", "--ckpt", f"{name}={out / 'train' / name / 'policy.pt'}", "--regime", "all",
+        # the method's name, not the run's: records say which method, and train_seed which seed
+        return ["-m", "egr_ms.eval", "--ckpt", f"{profile.runs[name]}={out / 'train' / name / 'policy.pt'}",
+                "--regime", "all",
                 *flags, "--benchmark", str(out / "benchmark"), "--out", str(out / stage / name), "--no-report",
                 "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else []),
                 *(["--train-data", str(train_data)] if train_data.is_dir() else [])]
 
     _run_methods(out, profile, stage, command)
-    for name in _study_methods():
+    for name in profile.runs:
         write_json(out / stage / name / "done.json", done)
     return out / stage
 
@@ -210,18 +219,26 @@ def stage_report(out: Path, profile: Profile) -> Path:
     from egr_ms.eval.study import write_study
     from egr_ms.eval.tables import training_curves
 
-    results = [out / "eval" / m for m in _study_methods() if (out / "eval" / m).exists()]
+    runs = list(profile.runs)
+    report = out / _report_dir(profile)
+    results = [out / "eval" / m for m in runs if (out / "eval" / m).exists()]
     bench = out / "bench_train.json"
     ratio = json.loads(bench.read_text())["inference_egr_over_vanilla"] if bench.exists() else None
-    write_study(results, out / "report", ratio)
-    curves = {m: out / "train" / m / "metrics.csv" for m in _study_methods()}
+    write_study(results, report, ratio)
+    curves = {m: out / "train" / m / "metrics.csv" for m in runs}
     curves = {m: p for m, p in curves.items() if p.exists()}
     if curves:
-        training_curves(out / "report" / "training_curves.png", curves)
-    probe = [out / "probe" / m for m in _study_methods() if (out / "probe" / m).exists()]
+        training_curves(report / "training_curves.png", curves)
+    probe = [out / "probe" / m for m in runs if (out / "probe" / m).exists()]
     if probe:
-        render(probe, out / "report" / "probe")
-    return Path(render(results, out / "report")["md"])
+        render(probe, report / "probe")
+    return Path(render(results, report)["md"])
+
+
+def _report_dir(profile: Profile) -> str:
+    """The shard's report folder: ``report`` at training seed 0, ``report/seed<K>`` at seed K (a report over one
+    seed's runs; statistics over seeds are issue 16's)."""
+    return "report" if profile.train.seed == 0 else f"report/seed{profile.train.seed}"
 
 
 PUBLISHED = {".json", ".jsonl", ".csv", ".md", ".tex", ".png", ".txt"}
@@ -262,31 +279,25 @@ def publish(out: Path, results: Path) -> list[Path]:
     return copies
 
 
-def _study_methods() -> list[str]:
-    from egr_ms.profiles import STUDY_METHODS
-
-    return list(STUDY_METHODS)
-
-
-def _task_strips() -> list[str]:
+def _task_strips(profile: Profile) -> list[str]:
     from egr_ms.envs import TASK_IDS
 
     return [f"evidence/{t}.png" for t in TASK_IDS]
 
 
-# stage -> (its output files relative to --out, the function that makes them)
-STAGES: dict[str, tuple[Callable[[], list[str]] | None, Callable[[Path, Profile], Path] | None]] = {
-    "sensors": (lambda: ["sensors.png"], stage_sensors),
+# stage -> (its output files relative to --out for a profile, the function that makes them)
+STAGES: dict[str, tuple[Callable[[Profile], list[str]] | None, Callable[[Path, Profile], Path] | None]] = {
+    "sensors": (lambda p: ["sensors.png"], stage_sensors),
     "evidence": (_task_strips, stage_evidence),
-    "bench_env": (lambda: ["bench_env.json"], stage_bench_env),
-    "bench_tasks": (lambda: ["bench_tasks.json"], stage_bench_tasks),
-    "demos_train": (lambda: ["demos_train.json"], stage_demos_train),
-    "benchmark": (lambda: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
-    "train": (lambda: [f"train/{m}/policy.pt" for m in _study_methods()], stage_train),
-    "eval": (lambda: [f"eval/{m}/done.json" for m in _study_methods()], stage_eval),
-    "probe": (lambda: [f"probe/{m}/done.json" for m in _study_methods()], stage_probe),
-    "bench_train": (lambda: ["bench_train.json"], stage_bench_train),
-    "report": (lambda: ["report/report.md", "report/study.md"], stage_report),
+    "bench_env": (lambda p: ["bench_env.json"], stage_bench_env),
+    "bench_tasks": (lambda p: ["bench_tasks.json"], stage_bench_tasks),
+    "demos_train": (lambda p: ["demos_train.json"], stage_demos_train),
+    "benchmark": (lambda p: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
+    "train": (lambda p: [f"train/{m}/policy.pt" for m in p.runs], stage_train),
+    "eval": (lambda p: [f"eval/{m}/done.json" for m in p.runs], stage_eval),
+    "probe": (lambda p: [f"probe/{m}/done.json" for m in p.runs], stage_probe),
+    "bench_train": (lambda p: ["bench_train.json"], stage_bench_train),
+    "report": (lambda p: [f"{_report_dir(p)}/report.md", f"{_report_dir(p)}/study.md"], stage_report),
     "publish": (None, None),  # always runs, see main()
 }
 
@@ -299,6 +310,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all)")
     parser.add_argument("--results", default=None, help="where publish copies the small files "
                                                         "(default results/<profile>)")
+    parser.add_argument("--train-seed", type=int, default=0,
+                        help="training seed K of this shard: every run trains with seed K, in train/<method>_seed<K> "
+                             "(K = 0: train/<method>); the demos and benchmark are the same for every seed")
+    parser.add_argument("--methods", default=None,
+                        help="comma-separated study methods of this run (default: all of them)")
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars (for logs): a line as each stage and run starts and ends")
     args = parser.parse_args(argv)
@@ -306,12 +322,17 @@ def main(argv: list[str] | None = None) -> dict:
         os.environ["TQDM_DISABLE"] = "1"
     try:
         profile = get_profile(args.profile)
+        if args.train_seed < 0:
+            raise ValueError(f"--train-seed must be >= 0, got {args.train_seed}")
+        methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else ()
+        profile = replace(profile, train=replace(profile.train, seed=args.train_seed), methods=methods)
         chosen = [check_choice("stage", n.strip(), STAGES) for n in args.stages.split(",")] if args.stages else None
     except ValueError as e:
         parser.error(str(e))
     out = Path(args.out or f"runs/{profile.name}")
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "profile.json", asdict(profile))  # every size and seed this run used
+    shard = "" if profile.train.seed == 0 else f"_seed{profile.train.seed}"  # seed K's files beside seed 0's
+    write_json(out / f"profile{shard}.json", asdict(profile))  # every size and seed this run used
     summary = {}
     for name, (outputs, run) in STAGES.items():
         if chosen is not None and name not in chosen:
@@ -321,7 +342,7 @@ def main(argv: list[str] | None = None) -> dict:
             summary[name] = ("ran", 0.0, results)
             print(f"published {len(publish(out, results))} files to {results}")
             continue
-        targets = [out / f for f in outputs()]
+        targets = [out / f for f in outputs(profile)]
         if all(t.exists() for t in targets) and not args.force:
             summary[name] = ("skipped (done)", 0.0, targets[0] if len(targets) == 1 else out / name)
             continue
@@ -332,7 +353,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"[{time.strftime('%H:%M:%S')}] stage {name} done in {summary[name][1] / 60:.1f} min", flush=True)
         times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
         # wall time of the run that finished the stage (a resumed stage counts its last run only)
-        write_json(out / "stages.json", times | {name: round(summary[name][1], 1)})
+        write_json(out / "stages.json", times | {name + shard: round(summary[name][1], 1)})
     print(f"\n{'stage':<12} {'status':<16} {'wall s':>8}  output")
     for name, (status, wall, path) in summary.items():
         print(f"{name:<12} {status:<16} {wall:8.1f}  {path}")

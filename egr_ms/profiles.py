@@ -54,6 +54,20 @@ class Profile:
     train: TrainConfig = field(default_factory=TrainConfig)
     evaluation: EvalConfig = field(default_factory=EvalConfig)
     parallel_runs: int = 1  # training / evaluation runs at once (the CPU profiles: one per core, one thread each)
+    # the study methods this run trains and evaluates (``python -m egr_ms.pipeline --methods``); () for all of them
+    methods: tuple[str, ...] = ()
+
+    def __post_init__(self):
+        for m in self.methods:
+            check_choice("study method", m, STUDY_METHODS)
+
+    @property
+    def runs(self) -> dict[str, str]:
+        """run name -> study method, for this profile's training seed (``train.seed``): the run folder under
+        train/, eval/ and probe/ is the method's name at seed 0 and ``<method>_seed<K>`` at seed K, so the shards
+        of several seeds live side by side in one run folder."""
+        seed = self.train.seed
+        return {(m if seed == 0 else f"{m}_seed{seed}"): m for m in (self.methods or tuple(STUDY_METHODS))}
 
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M

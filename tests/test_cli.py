@@ -8,6 +8,7 @@ import pytest
 
 from egr_ms import pipeline
 from egr_ms.envs import contact_sheet, evidence_strip
+from egr_ms.profiles import PROFILES
 
 
 def test_contact_sheet_writes_a_picture_of_every_sensor(tmp_path):
@@ -35,7 +36,7 @@ def test_evidence_strip_rejects_unknown_tasks(capsys):
 def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files(tmp_path, capsys):
     out, results = tmp_path / "run", tmp_path / "results"
     for outputs, _ in pipeline.STAGES.values():
-        for rel in outputs() if outputs else []:
+        for rel in outputs(PROFILES["quick"]) if outputs else []:
             path = out / rel
             path.parent.mkdir(parents=True, exist_ok=True)
             path.write_text(json.dumps({"ours_steps_per_s": 1.0, "stock_steps_per_s": 1.0, "ratio": 1.0})

@@ -78,3 +78,36 @@ def test_training_curves_draw_every_run_and_skip_missing_metrics(tmp_path):
     (tmp_path / "empty.csv").write_text(header)
     with pytest.raises(ValueError, match="no logged steps"):
         training_curves(tmp_path / "d.png", {"x": tmp_path / "empty.csv"})
+
+
+def test_a_seed_shard_trains_and_evaluates_its_own_runs(tmp_path, monkeypatch):
+    """--train-seed K: each run trains with --seed K into train/<method>_seed<K>, and is evaluated under its
+    method's name (records carry the seed), into eval/<method>_seed<K>; seed 0 keeps the plain names."""
+    from dataclasses import replace
+
+    seen = {}
+    monkeypatch.setattr(pipeline, "_run_methods", lambda out, profile, stage, command: seen.update(
+        {(stage, run): command(run) for run in profile.runs}))
+    smoke = PROFILES["smoke"]
+    shard = replace(smoke, train=replace(smoke.train, seed=2), methods=("vanilla", "egr"))
+    assert shard.runs == {"vanilla_seed2": "vanilla", "egr_seed2": "egr"}
+    pipeline.stage_train(tmp_path, shard)
+    pipeline.stage_eval(tmp_path, shard)
+    train = seen["train", "egr_seed2"]
+    assert train[train.index("--seed") + 1] == "2" and "--egr" in train
+    assert train[train.index("--out") + 1] == str(tmp_path / "train" / "egr_seed2")
+    ev = seen["eval", "egr_seed2"]
+    assert ev[ev.index("--ckpt") + 1] == f"egr={tmp_path / 'train' / 'egr_seed2' / 'policy.pt'}"
+    assert ev[ev.index("--out") + 1] == str(tmp_path / "eval" / "egr_seed2")
+    assert (tmp_path / "eval" / "egr_seed2" / "done.json").exists()
+    assert list(smoke.runs) == list(STUDY_METHODS)  # seed 0: the plain method names
+    with pytest.raises(ValueError, match="unknown study method"):
+        replace(smoke, methods=("vanila",))
+
+
+def test_pipeline_refuses_a_negative_seed_and_unknown_methods(tmp_path, capsys):
+    for flags in (["--train-seed", "-1"], ["--methods", "vanilla,nope"]):
+        with pytest.raises(SystemExit):
+            pipeline.main(["--out", str(tmp_path), "--stages", "publish", *flags])
+    err = capsys.readouterr().err
+    assert "--train-seed must be >= 0" in err and "unknown study method 'nope'" in err
