@@ -192,6 +192,7 @@ def test_suites_run_from_the_cli_and_resume_after_an_interruption(ckpt, press_be
     by = {(r["segment"], r["regime"]): r for r in s1}
     for sid in PRESS:  # the same noise for both passes: Clean reproduces the full prediction exactly
         assert by[sid, "Clean"]["mse_corrupt"] == by[sid, "Clean"]["mse_full"] > 0
+        assert by[sid, "Clean"]["pred_shift"] == 0.0 < by[sid, "UsefulOnly"]["pred_shift"]
         assert by[sid, "UsefulOnly"]["mse_full"] == by[sid, "Clean"]["mse_full"]
         assert by[sid, "UsefulOnly"]["mse_corrupt"] != by[sid, "UsefulOnly"]["mse_full"]
         assert by[sid, "Clean"]["frames"] == 3 and by[sid, "Clean"]["dims"] == layout.relevant_dims("MAN")

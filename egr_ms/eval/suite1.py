@@ -7,15 +7,18 @@ For a segment with frames F = 0..L-1 (its ``length`` L control steps from the sn
     MSE_full    = 1/|F| sum_t  1/(|V_t| |D|) sum_{h in V_t, d in D} (pi(o_t^full)[h, d]    - a*_t[h, d])^2
     MSE_corrupt = 1/|F| sum_t  1/(|V_t| |D|) sum_{h in V_t, d in D} (pi(o_t^corrupt)[h, d] - a*_t[h, d])^2
     MSE_const   = the same with pi(o_t) replaced by c[task, segment name], the constant baseline
+    Shift       = 1/|F| sum_t  1/(|V_t| |D|) sum_{h in V_t, d in D} (pi(o_t^corrupt)[h, d] - pi(o_t^full)[h, d])^2
     Delta = MSE_corrupt - MSE_full,    Ratio = 100 * Delta / MSE_full (%)
 
-in the env's normalised action units, where a*_t[h] = seg.actions[t + h] is the demonstration's chunk from frame
-t (H the policy's chunk). A chunk step past the segment's end is not scored: ``seg.actions`` runs on into the next
-segment's actions (up to ``CHUNK_MAX`` - 1 past the end), which belong to another skill and would make a short
-segment's score mostly about what follows it. Every frame keeps its step h = 0, so |V_t| >= 1; each record's
-``scored_steps`` is sum_t |V_t|. The paper writes a squared norm over D; we average over the |D| dims and the
-valid steps (a per-element MSE, "per-frame action MSE"), which only rescales every number of a kind by the same
-factor.
+in the env's normalised action units, where a*_t[h] = seg.actions[t + h] is the demonstration's chunk from frame t
+(H the policy's chunk). Both predictions of a frame share one flow-matching noise draw, so Shift (``pred_shift``) is
+what corrupting moves the prediction: zero under Clean, and a measure of sensitivity even for a policy whose error
+against the demo is mostly its own inaccuracy. A chunk step past the segment's end is not scored: ``seg.actions``
+runs on into the next segment's actions (up to ``CHUNK_MAX`` - 1 past the end), which belong to another skill and
+would make a short segment's score mostly about what follows it. Every frame keeps its step h = 0, so |V_t| >= 1;
+each record's ``scored_steps`` is sum_t |V_t|. The paper writes a squared norm over D; we average over the |D| dims
+and the valid steps (a per-element MSE, "per-frame action MSE"), which only rescales every number of a kind by the
+same factor.
 
 The constant baseline c (``eval.baselines.constant_chunks``) is the per-step mean of the same masked chunks over
 the training demos' segments of that task and name: what a policy that ignored its observations would best
@@ -237,17 +240,21 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
     noise = frame_noise(seg.id, n, cfg.chunk, cfg.action_dim)
     instr = [clean["instruction"]] * n
     pick = lambda views: {s: views[s] for s in pol.runner.sensors}  # noqa: E731
-    full = frame_mse(predict_rows(pol.runner, pick(full_views), clean["state"], instr, noise), gt, mask,
-                     seg.relevant_dims)
+    pred_full = predict_rows(pol.runner, pick(full_views), clean["state"], instr, noise)
+    full = frame_mse(pred_full, gt, mask, seg.relevant_dims)
     out = []
     for regime in regimes:
         views, state = corrupt[regime]
-        cor = frame_mse(predict_rows(pol.runner, pick(views), state, instr, noise), gt, mask, seg.relevant_dims)
+        pred = predict_rows(pol.runner, pick(views), state, instr, noise)
+        cor = frame_mse(pred, gt, mask, seg.relevant_dims)
+        # the prediction shift: how far corrupting moves the prediction, on the same frames, steps, dims and noise;
+        # it sees a policy's sensitivity where its error against the demo is dominated by its inaccuracy
+        shift = frame_mse(pred, pred_full, mask, seg.relevant_dims)
         mse_full, mse_corrupt = float(full.mean()), float(cor.mean())
         out.append(dict(suite=1, ckpt_id=pol.ckpt_id, ckpt=pol.path, method=pol.name, train_seed=pol.train_seed,
                         segment=seg.id, task=seg.task, kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=regime,
                         frames=n, chunk=cfg.chunk, dims=list(seg.relevant_dims), scored_steps=int(mask.sum()),
                         mse_full=mse_full, mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
-                        corrupted=list(seg.regimes[regime]), operator=operator))
+                        pred_shift=float(shift.mean()), corrupted=list(seg.regimes[regime]), operator=operator))
     return out
