@@ -232,12 +232,16 @@ def stage_report(out: Path, profile: Profile) -> Path:
     probe = [out / "probe" / m for m in runs if (out / "probe" / m).exists()]
     if probe:
         render(probe, report / "probe")
+    every_seed = sorted(d for d in (out / "eval").glob("*") if (d / "done.json").exists())
+    if len(every_seed) > len(results):  # other seeds' shards beside this one: a report over all of them too
+        render(every_seed, out / "report" / "all_seeds")
     return Path(render(results, report)["md"])
 
 
 def _report_dir(profile: Profile) -> str:
-    """The shard's report folder: ``report`` at training seed 0, ``report/seed<K>`` at seed K (a report over one
-    seed's runs; statistics over seeds are issue 16's)."""
+    """The shard's report folder: ``report`` at training seed 0, ``report/seed<K>`` at seed K (one seed's runs).
+    When shards of several seeds share the run folder, ``report/all_seeds`` covers every one of them, with the
+    tables over seeds (``eval.report.seed_rows``)."""
     return "report" if profile.train.seed == 0 else f"report/seed{profile.train.seed}"
 
 

@@ -357,3 +357,27 @@ def test_bare_eval_finds_the_policies_train_wrote_by_default(ckpt, press_bench, 
                         "--no-report"])
     assert summary["methods"] == ["egr"] and summary["out"] == "runs/quick/eval"
     assert summary["suite1_written"] == 2 and (tmp_path / "runs/quick/eval/suite1.jsonl").exists()
+
+
+def test_report_over_training_seeds_compares_egr_with_a_stratified_bootstrap(tmp_path):
+    """Two seeds per method, 6 NAV segments, 2 trials each: EGR succeeds on every trial, vanilla on one trial of
+    each segment. The report keeps each seed's checkpoint apart, tables SR per seed, and compares over seeds."""
+    recs = [dict(suite=2, ckpt_id=f"id_{m}_{k}", ckpt=f"{m}{k}.pt", method=m, train_seed=k, segment=f"nav{i}",
+                 kind="NAV", regime="Clean", trial=t, success=(m == "egr") or t == 0, ec=None, dist=0.1)
+            for m in ("vanilla", "egr") for k in (0, 1) for i in range(6) for t in range(2)]
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    md = report.render([tmp_path / "r"], tmp_path / "rep")["md"].read_text()
+    rows = _md_rows(md)
+    assert ["egr", "1", "id_egr_1", "egr1.pt"] in rows  # one checkpoint row per (method, seed)
+    assert ["NAV / Clean", "vanilla", "1", "6", "50.0"] in rows and ["NAV / Clean", "egr", "0", "6", "100.0"] in rows
+    over = [r for r in rows if r[:2] == ["NAV / Clean", "EGR vs vanilla"] and r[2] == "2 / 2"]
+    assert len(over) == 1
+    _, _, _, n_seg, diff, poi, p, mde = over[0]
+    w = stats.wilcoxon_one_sided([100.0] * 6, [50.0] * 6, "sr")
+    assert n_seg == "6" and diff == "+50.0 [+50.0, +50.0]" and poi == "1.00 [1.00, 1.00]"
+    assert p == tables.format_p(w.pvalue) and mde == "0.0"  # no spread in the differences
+    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r | {"ckpt_id": f"x{r['trial']}"}) + "\n"
+                                                         for r in recs if r["train_seed"] == 0))
+    with pytest.raises(ValueError, match="share a method name and training seed"):
+        report.render([tmp_path / "r"], tmp_path / "rep2")

@@ -111,3 +111,21 @@ def test_pipeline_refuses_a_negative_seed_and_unknown_methods(tmp_path, capsys):
             pipeline.main(["--out", str(tmp_path), "--stages", "publish", *flags])
     err = capsys.readouterr().err
     assert "--train-seed must be >= 0" in err and "unknown study method 'nope'" in err
+
+
+def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from egr_ms.eval import report, study
+
+    calls = []
+    monkeypatch.setattr(report, "render", lambda results, out: calls.append((sorted(p.name for p in results),
+                                                                             out)) or {"md": out / "report.md"})
+    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
+    for run in ("vanilla", "vanilla_seed1"):
+        (tmp_path / "eval" / run).mkdir(parents=True)
+        (tmp_path / "eval" / run / "done.json").write_text("{}")
+    smoke = PROFILES["smoke"]
+    pipeline.stage_report(tmp_path, replace(smoke, train=replace(smoke.train, seed=1), methods=("vanilla",)))
+    assert (["vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds") in calls
+    assert (["vanilla_seed1"], tmp_path / "report" / "seed1") in calls

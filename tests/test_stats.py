@@ -293,3 +293,37 @@ def test_bar_chart_writes_png(tmp_path):
     assert [p.name for p in out.parent.iterdir()] == ["real.png"]  # no temporary file left behind
     with pytest.raises(ValueError, match="choose from vanilla, EGR"):
         tables.bar_chart(tmp_path / "x.png", ["a"], ["vanilla", "EGR"], [[1, 2]], ours="egr")
+
+
+# ---- over training seeds ------------------------------------------------------------------------------------------
+
+def test_probability_of_improvement_by_hand_and_its_symmetry():
+    rng = np.random.default_rng(3)
+    a, b = rng.integers(0, 3, (3, 7)).astype(float), rng.integers(0, 3, (2, 7)).astype(float)
+    by_hand = np.mean([np.mean([(x > y) + 0.5 * (x == y) for x in a[:, s] for y in b[:, s]]) for s in range(7)])
+    assert stats.probability_of_improvement(a, b) == pytest.approx(by_hand)
+    assert stats.probability_of_improvement(a, b) + stats.probability_of_improvement(b, a) == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="same segments"):
+        stats.probability_of_improvement(a, b[:, :3])
+
+
+def test_seed_comparison_interval_covers_the_effect_and_widens_with_seed_noise():
+    rng = np.random.default_rng(0)
+    base = rng.uniform(0, 1, 40)  # per-segment difficulty
+    quiet_t, quiet_r = base + 0.2 + rng.normal(0, 0.01, (3, 40)), base + rng.normal(0, 0.01, (3, 40))
+    noisy_t, noisy_r = base + 0.2 + rng.normal(0, 0.5, (3, 40)), base + rng.normal(0, 0.5, (3, 40))
+    quiet = stats.compare_over_seeds(quiet_t, quiet_r, n_resamples=2000)
+    noisy = stats.compare_over_seeds(noisy_t, noisy_r, n_resamples=2000)
+    assert quiet.diff_low < 0.2 < quiet.diff_high and quiet.poi > 0.95
+    assert (noisy.diff_high - noisy.diff_low) > 3 * (quiet.diff_high - quiet.diff_low)  # seeds' spread counts
+    assert (quiet.n_segments, quiet.seeds_test, quiet.seeds_ref) == (40, 3, 3)
+    same = stats.compare_over_seeds(quiet_t, quiet_r, n_resamples=2000)
+    assert same == quiet  # a fixed seed: reproducible
+
+
+def test_minimal_detectable_effect_shrinks_with_more_segments():
+    d = np.tile([0.3, -0.1, 0.2, 0.0], 10)
+    assert stats.minimal_detectable_effect(np.tile(d, 4)) == pytest.approx(stats.minimal_detectable_effect(d) / 2,
+                                                                         rel=0.02)
+    with pytest.raises(ValueError, match="at least 2"):
+        stats.minimal_detectable_effect([1.0])

@@ -67,12 +67,13 @@ def _dedupe(records: list[dict], key: tuple[str, ...]) -> list[dict]:
         if k not in seen:
             seen.add(k)
             out.append(r)
-    ids = defaultdict(set)
+    ids = defaultdict(set)  # one checkpoint per (method, training seed): the seeds of a method are its samples
     for r in out:
-        ids[r["method"]].add(r["ckpt_id"])
-    clash = {m: sorted(v) for m, v in ids.items() if len(v) > 1}
+        ids[r["method"], r.get("train_seed")].add(r["ckpt_id"])
+    clash = {f"{m} (seed {k})": sorted(v) for (m, k), v in ids.items() if len(v) > 1}
     if clash:
-        raise ValueError(f"several checkpoints share a method name {clash}; evaluate them with --ckpt NAME=PATH")
+        raise ValueError(f"several checkpoints share a method name and training seed {clash}; evaluate them with "
+                         "--ckpt NAME=PATH")
     return out
 
 
@@ -245,6 +246,51 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
     return rows, wil, fish, dict(bars)
 
 
+SEED_HEADER = ["Condition", "Comparison", "seeds", "n_seg", "SR diff (points) [95% CI]", "P(improvement) [95% CI]",
+               "p (seed-averaged)", "MDE (points)"]
+
+
+def seed_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
+    """Suite 2 SR over training seeds: per (panel, method, seed) the mean over segments, and EGR against each
+    baseline on the segments every seed of both has. The second table compares the methods with rliable's stratified
+    bootstrap over seeds and segments and its probability of improvement, the exact Wilcoxon on seed-averaged
+    per-segment SR, and the minimal detectable effect of that test (``stats.minimal_detectable_effect``). Empty when
+    no method has records of two seeds."""
+    if max((len({r.get("train_seed") for r in records if r["method"] == m}) for m in {r["method"] for r in records}),
+           default=0) < 2:
+        return [], []
+    per_seed, comparisons = [], []
+    for kind, regime in _panels(records, skip_clean=False):
+        by: dict[str, dict] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+        for r in records:
+            if r["regime"] == regime and in_group(r, kind):
+                by[r["method"]][r.get("train_seed")][r["segment"]].append(bool(r["success"]))
+        methods = method_order(by)
+        for m in methods:
+            for k in sorted(by[m], key=lambda x: (x is None, x)):
+                sr = [100.0 * np.mean(v) for v in by[m][k].values()]
+                per_seed.append({"Condition": f"{kind} / {regime}", "Method": m, "seed": k, "n_seg": len(sr),
+                                 "SR %": f"{np.mean(sr):.1f}"})
+        if EGR not in methods:
+            continue
+        for b in (m for m in methods if m != EGR):
+            runs = [by[EGR][k] for k in by[EGR]] + [by[b][k] for k in by[b]]
+            common = sorted(set.intersection(*(set(run) for run in runs)))
+            if not common:
+                continue
+            mat = {m: np.array([[100.0 * np.mean(by[m][k][sg]) for sg in common] for k in by[m]]) for m in (EGR, b)}
+            c = stats.compare_over_seeds(mat[EGR], mat[b])
+            avg = {m: mat[m].mean(axis=0) for m in (EGR, b)}
+            w = stats.wilcoxon_one_sided(avg[EGR], avg[b], "sr")
+            mde = stats.minimal_detectable_effect(avg[EGR] - avg[b]) if len(common) > 1 else float("nan")
+            comparisons.append({"Condition": f"{kind} / {regime}", "Comparison": f"EGR vs {b}",
+                                "seeds": f"{c.seeds_test} / {c.seeds_ref}", "n_seg": c.n_segments,
+                                "SR diff (points) [95% CI]": f"{c.diff:+.1f} [{c.diff_low:+.1f}, {c.diff_high:+.1f}]",
+                                "P(improvement) [95% CI]": f"{c.poi:.2f} [{c.poi_low:.2f}, {c.poi_high:.2f}]",
+                                "p (seed-averaged)": tables.format_p(w.pvalue), "MDE (points)": f"{mde:.1f}"})
+    return per_seed, comparisons
+
+
 def _charts(bars: dict, out: Path) -> list[Path]:
     paths = []
     for kind, data in bars.items():
@@ -265,9 +311,11 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
     s1, s2 = load_records(results)
     out = Path(out)
     md = ["# Evaluation report", "", f"Sources: {', '.join(map(str, results))}", ""]
-    ckpts = {r["method"]: (r["ckpt_id"], r.get("ckpt", "")) for r in s1 + s2}
-    md += ["| Method | ckpt_id | checkpoint |", "|:--|:--|:--|"]
-    md += [f"| {m} | {ckpts[m][0]} | {ckpts[m][1]} |" for m in method_order(ckpts)]
+    ckpts = {(r["method"], r.get("train_seed")): (r["ckpt_id"], r.get("ckpt", "")) for r in s1 + s2}
+    md += ["| Method | train seed | ckpt_id | checkpoint |", "|:--|--:|:--|:--|"]
+    order = {m: i for i, m in enumerate(method_order({m for m, _ in ckpts}))}
+    for m, k in sorted(ckpts, key=lambda mk: (order[mk[0]], mk[1] is None, mk[1])):
+        md.append(f"| {m} | {'—' if k is None else k} | {ckpts[m, k][0]} | {ckpts[m, k][1]} |")
     tex: list[str] = []
     sections = []
     if s1:
@@ -291,6 +339,14 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
                      ("Suite 2: two-sided Fisher exact on pooled success counts (odds ratio EGR / baseline)",
                       ["Condition", "Comparison", "EGR n/N", "baseline n/N", "Odds ratio", "p"], fish,
                       "tab:fisher-suite2")]
+        per_seed, over_seeds = seed_rows(s2)
+        if per_seed:
+            sections += [("Suite 2 success per training seed (mean over segments, %)",
+                          ["Condition", "Method", "seed", "n_seg", "SR %"], per_seed, "tab:suite2-seeds"),
+                         ("Suite 2 over training seeds: EGR minus baseline SR with a stratified bootstrap over seeds "
+                          "and segments (rliable), the probability of improvement, the one-sided exact Wilcoxon on "
+                          "seed-averaged per-segment SR, and that test's minimal detectable effect (alpha 0.05, "
+                          "power 0.8, normal approximation)", SEED_HEADER, over_seeds, "tab:suite2-over-seeds")]
     for title, header, rows, label in sections:
         md += ["", f"## {title}", ""]
         align = "".join("l" if h in _LABELS else "r" for h in header)  # labels left, numbers right

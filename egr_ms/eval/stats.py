@@ -368,3 +368,104 @@ def relative_gain(new: float, old: float) -> float:
     75
     """
     return (new - old) / old if old != 0 else math.nan
+
+
+# ---- over training seeds (issue 16: rliable's practice, Agarwal et al. 2021) ---------------------------------------
+
+
+def _seeds_by_segments(x: ArrayLike, name: str) -> np.ndarray:
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 2 or min(a.shape) < 1:
+        raise ValueError(f"{name} must be (seeds, segments) with at least one of each, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name} has non-finite values")
+    return a
+
+
+def _stratified_draws(test: np.ndarray, ref: np.ndarray, n_resamples: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(R, S_test, n) and (R, S_ref, n) replicates: the segments drawn with replacement, then within each drawn
+    segment (a stratum) each method's seeds drawn with replacement, independently per method."""
+    if n_resamples < 2:
+        raise ValueError(f"n_resamples must be >= 2, got {n_resamples}")
+    rng = np.random.default_rng(seed)
+    n = test.shape[1]
+    segs = rng.integers(0, n, size=(n_resamples, 1, n))
+    t = test[rng.integers(0, test.shape[0], size=(n_resamples, test.shape[0], n)), segs]
+    r = ref[rng.integers(0, ref.shape[0], size=(n_resamples, ref.shape[0], n)), segs]
+    return t, r
+
+
+def probability_of_improvement(test: ArrayLike, ref: ArrayLike) -> float:
+    """rliable's P(test > ref) for (seeds, segments) scores: on each segment, the fraction of (test seed, reference
+    seed) pairs where the test arm scores higher, ties counting 1/2, averaged over the segments.
+
+    >>> probability_of_improvement([[1.0, 0.0], [1.0, 1.0]], [[0.0, 0.0]])  # segment 1: 1; segment 2: (1/2 + 1)/2
+    0.875
+    """
+    t, r = _seeds_by_segments(test, "test"), _seeds_by_segments(ref, "ref")
+    if t.shape[1] != r.shape[1]:
+        raise ValueError(f"test and ref must score the same segments, got {t.shape[1]} and {r.shape[1]}")
+    return float(_poi(t[None], r[None])[0])
+
+
+def _poi(t: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """(R,) probability of improvement of (R, S_t, n) over (R, S_r, n)."""
+    d = t[:, :, None, :] - r[:, None, :, :]  # (R, S_t, S_r, n)
+    return ((d > 0) + 0.5 * (d == 0)).mean(axis=(1, 2, 3))
+
+
+class SeedComparison(NamedTuple):
+    """EGR (test) against a baseline over seeds and segments: the mean difference with its stratified-bootstrap
+    interval, the probability of improvement with its interval, and the counts behind them."""
+
+    diff: float
+    diff_low: float
+    diff_high: float
+    poi: float
+    poi_low: float
+    poi_high: float
+    n_segments: int
+    seeds_test: int
+    seeds_ref: int
+
+
+def compare_over_seeds(test: ArrayLike, ref: ArrayLike, n_resamples: int = N_RESAMPLES, seed: int = SEED,
+                       confidence: float = 0.95) -> SeedComparison:
+    """Stratified bootstrap (rliable) of two methods' (seeds, segments) scores, e.g. per-segment success rates.
+
+    The difference is mean(test) - mean(ref) over all (seed, segment) cells; its percentile interval and the
+    probability of improvement's come from ``n_resamples`` replicates of ``_stratified_draws``. Seeds of the two
+    methods are not paired (seed K of one method shares nothing with seed K of another but the demos).
+
+    >>> c = compare_over_seeds([[1.0, 1.0], [1.0, 1.0]], [[0.0, 0.0], [0.0, 0.0]], n_resamples=100)
+    >>> c.diff, c.diff_low, c.diff_high, c.poi
+    (1.0, 1.0, 1.0, 1.0)
+    """
+    _check_confidence(confidence)
+    t, r = _seeds_by_segments(test, "test"), _seeds_by_segments(ref, "ref")
+    if t.shape[1] != r.shape[1]:
+        raise ValueError(f"test and ref must score the same segments, got {t.shape[1]} and {r.shape[1]}")
+    tr, rr = _stratified_draws(t, r, n_resamples, seed)
+    q = [(1 - confidence) / 2, (1 + confidence) / 2]
+    d_lo, d_hi = np.quantile(tr.mean(axis=(1, 2)) - rr.mean(axis=(1, 2)), q)
+    p_lo, p_hi = np.quantile(_poi(tr, rr), q)
+    return SeedComparison(float(t.mean() - r.mean()), float(d_lo), float(d_hi), probability_of_improvement(t, r),
+                          float(p_lo), float(p_hi), t.shape[1], t.shape[0], r.shape[0])
+
+
+def minimal_detectable_effect(differences: ArrayLike, alpha: float = 0.05, power: float = 0.8) -> float:
+    """The smallest mean paired difference a one-sided test at level ``alpha`` detects with probability
+    ``power`` over these n per-segment differences' spread: (z_(1-alpha) + z_power) * SD / sqrt(n), divided by
+    the square root of 3 / pi, the Wilcoxon signed-rank test's efficiency against the t test under normal
+    differences. A normal approximation, meant as a scale next to the measured effect, not as an exact power.
+
+    >>> round(minimal_detectable_effect([1.0, -1.0] * 8), 3)  # 2.487 * 1.033 / 4 / 0.977
+    0.657
+    """
+    d = _as_1d(differences, "differences")
+    if d.size < 2:
+        raise ValueError(f"need at least 2 differences, got {d.size}")
+    if not (0 < alpha < 1 and 0 < power < 1):
+        raise ValueError(f"alpha and power must be in (0, 1), got {alpha}, {power}")
+    z = sps.norm.ppf(1 - alpha) + sps.norm.ppf(power)
+    return float(z * d.std(ddof=1) / math.sqrt(d.size) / math.sqrt(3 / math.pi))
