@@ -154,10 +154,12 @@ def _write_episodes(ds, episodes: list, progress: bool) -> None:
     from ledataset.utils.utils import SuppressProgressBars
     from tqdm import tqdm
 
+    from egr_ms.progress import quiet
+
     with warnings.catch_warnings(), SuppressProgressBars():  # one bar (ours), not one per episode from datasets
         # LeRobot's statistics histogram the bool gate as uint8 and say so on every episode
         warnings.filterwarnings("ignore", message="Converting input from bool", category=RuntimeWarning)
-        for ep in tqdm(episodes, desc="export lerobot", unit="ep", disable=not progress):
+        for ep in tqdm(episodes, desc="export lerobot", unit="ep", disable=not progress or quiet()):
             images = _episode_images(ep)
             for t in range(ep.steps):
                 ds.add_frame({**{f"observation.images.{s}": images[s][t] for s in layout.SENSORS},

@@ -23,6 +23,13 @@ ENV_VAR = "EGR_MS_PROGRESS"
 REPORT_EVERY_S = 1.0
 
 
+def quiet() -> bool:
+    """Whether bars are off for this process: ``TQDM_DISABLE`` set (``--quiet`` of the main job sets it, and its
+    subprocesses inherit it). tqdm itself reads the variable once, when it is imported, so it is checked here at
+    each bar."""
+    return os.environ.get("TQDM_DISABLE", "").lower() in ("1", "true", "yes")
+
+
 class ReportingBar(tqdm):
     """A tqdm that also writes its count to ``report_to`` (see the module docstring)."""
 
@@ -55,7 +62,8 @@ class ReportingBar(tqdm):
 
 def progress_bar(total: int | None = None, desc: str = "", unit: str = "it", disable: bool = False,
                  initial: int = 0) -> tqdm:
-    """A tqdm; a ``ReportingBar`` when ``EGR_MS_PROGRESS`` names a file."""
+    """A tqdm (silent when ``quiet()``); a ``ReportingBar`` when ``EGR_MS_PROGRESS`` names a file."""
+    disable = disable or quiet()
     path = os.environ.get(ENV_VAR)
     if path:
         return ReportingBar(total=total, desc=desc, unit=unit, disable=disable, initial=initial, report_to=path)
@@ -70,18 +78,21 @@ def read_progress(path: str | os.PathLike) -> dict | None:
         return None
 
 
-def follow(files: dict[str, Path], running: Callable[[], bool], quiet: bool = False, poll_s: float = 1.0) -> None:
+def follow(files: dict[str, Path], running: Callable[[], bool], silent: bool | None = None,
+           poll_s: float = 1.0) -> None:
     """Draw one tqdm line per name in ``files`` (name -> progress file) until ``running()`` is False.
 
     A line appears when its run writes its first state and follows it: a new bar in the run (say Suite 1, then
-    Suite 2) restarts the line with that bar's description and total. ``quiet``: no lines, only waiting.
+    Suite 2) restarts the line with that bar's description and total. ``silent`` (default ``quiet()``): no lines,
+    only waiting.
     """
+    silent = quiet() if silent is None else silent
     bars: dict[str, tqdm] = {}
     seen: dict[str, tuple] = {}
     try:
         while True:
             alive = running()
-            if not quiet:
+            if not silent:
                 for name, path in list(files.items()):  # runs add themselves as they start
                     state = read_progress(path)
                     if state is None:

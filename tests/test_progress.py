@@ -129,3 +129,20 @@ def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monke
     pipeline.stage_report(tmp_path, replace(smoke, train=replace(smoke.train, seed=1), methods=("vanilla",)))
     assert (["vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds") in calls
     assert (["vanilla_seed1"], tmp_path / "report" / "seed1") in calls
+
+
+def test_quiet_silences_bars_made_after_tqdm_was_imported(tmp_path, monkeypatch, capsys):
+    """--quiet sets TQDM_DISABLE after tqdm is imported, which tqdm itself reads only at import: our bars check it."""
+    from egr_ms.progress import follow
+
+    monkeypatch.setenv("TQDM_DISABLE", "1")
+    monkeypatch.delenv(ENV_VAR, raising=False)
+    assert progress_bar(total=3).disable
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"desc": "train egr", "n": 2, "total": 4}))
+    follow({"egr": path}, running=lambda: False)
+    captured = capsys.readouterr()
+    assert "train egr" not in captured.out + captured.err
+    monkeypatch.delenv("TQDM_DISABLE")
+    follow({"egr": path}, running=lambda: False)
+    assert "egr: train egr" in capsys.readouterr().err

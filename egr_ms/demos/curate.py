@@ -206,10 +206,11 @@ def build(data: Path, out: Path) -> dict:
     from tqdm import tqdm
 
     from egr_ms.envs.tasks import is_touch_task, segment_kind
+    from egr_ms.progress import quiet
 
     episodes = find_episodes(data)
     segments, passed_rows, states = [], [], {}
-    for task, seed, json_path in tqdm(episodes, desc="curate", unit="ep"):
+    for task, seed, json_path in tqdm(episodes, desc="curate", unit="ep", disable=quiet()):
         meta = tj.read_meta(json_path)["episodes"][0]
         g = tj.open_h5(json_path.with_suffix(".h5"), seed)
         try:

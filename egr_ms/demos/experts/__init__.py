@@ -57,13 +57,15 @@ def success_table(task_ids, seeds: range) -> dict[str, dict]:
     from mani_skill.utils.registration import REGISTERED_ENVS
     from tqdm import tqdm
 
+    from egr_ms.progress import quiet
+
     out = {}
     for task_id in task_ids:
         env = gym.make(task_id, obs_mode="state_dict")
         u = env.unwrapped
         expert = expert_class(task_id)(u)
         horizon = REGISTERED_ENVS[task_id].max_episode_steps
-        runs = [rollout(u, expert, s, horizon) for s in tqdm(seeds, desc=task_id, leave=False)]
+        runs = [rollout(u, expert, s, horizon) for s in tqdm(seeds, desc=task_id, leave=False, disable=quiet())]
         env.close()
         ok = [r for r in runs if r["success"]]
         out[task_id] = dict(success=len(ok), episodes=len(runs),
