@@ -119,3 +119,12 @@ def test_reference_builder_writes_files_that_separate_on_from_off(tmp_path):
     shipped, unpressed = (report["board_crack"][k] for k in ("plain-contact background", "unpressed background"))
     assert shipped["on_min"] > 0.7 and shipped["near_mean"] > 0.7 and shipped["off_max"] < 0.3, shipped
     assert unpressed["off_max"] > 0.3, unpressed  # why the signatures are taken relative to the plain contact
+
+
+def test_distractors_beside_a_touch_feature_are_refused_with_the_reason(env):
+    u = env.unwrapped
+    env.reset(seed=0)
+    u.segment[:] = [k for k, s in enumerate(u.SEGMENTS) if s.name != "approach"][-1]  # the slide
+    with pytest.raises(ValueError, match="no collision mesh; use where='camera'"):
+        u.place_distractors("surface", seed=0)
+    u.place_distractors("camera", camera="head", seed=0)  # the placement the benchmark's RealDistractor uses

@@ -390,6 +390,9 @@ class SegmentedTask(BimanualEnv):
         k = int(self.segment[idx[0]].clamp(max=len(self.SEGMENTS) - 1))
         focal = getattr(self, self.SEGMENTS[k].focal[0])
         meshes = focal.get_collision_meshes(to_world_frame=True)
+        if not meshes:  # e.g. a touch feature: a visual mark in the board, nothing to stand beside
+            raise ValueError(f"distractor placement 'surface': the focal actor {self.SEGMENTS[k].focal[0]!r} of "
+                             f"segment {self.SEGMENTS[k].name!r} has no collision mesh; use where='camera'")
         out = []
         for row, i in enumerate(idx.tolist()):
             mesh = meshes[i] if len(meshes) > 1 else meshes[0]
