@@ -264,18 +264,19 @@ def test_report_renders_the_expected_tables(tmp_path):
     assert row["MAN / NoUseless", "egr"][5].startswith("**+4.00 ± ")
     w = stats.wilcoxon_one_sided(np.subtract(corrupt["egr"], full), np.subtract(corrupt["vanilla"], full), "delta")
     assert ["MAN / NoUseless", "EGR vs vanilla", "4", f"{w.statistic:.1f}", tables.format_p(w.pvalue)] in rows
-    # Suite 2: NAV SR per segment (0, 25, 50)% -> 25.00 ± 14.43; pooled 3/12 with its Wilson interval; no EC / Dist
+    # Suite 2: NAV SR per segment (0, 25, 50)% -> 25.00 ± 14.43; pooled 3/12 with its Wilson interval; no EC; the
+    # closest approach; no final distance (these records predate it)
     lo, hi = stats.wilson_interval(3, 12)
     nav = row["NAV / Clean", "vanilla"]
     assert nav[2] == "3" and nav[3].startswith("25.00 ± 14.43 [") and nav[4:] == [
-        "3/12", f"[{100 * lo:.1f}, {100 * hi:.1f}]", "—", "—"]
+        "3/12", f"[{100 * lo:.1f}, {100 * hi:.1f}]", "—", "0.500 ± 0.000 [0.50, 0.50]", "—"]
     mean, se = stats.mean_se([25.0, 50.0, 50.0, 75.0])  # EGR's MAN SR per segment
     man = row["MAN / Clean", "egr"]
     assert man[3].startswith(f"**{mean:.2f} ± {se:.2f} [") and man[4] == "8/16"
     assert row["MAN / Clean", "vanilla"][6] == row["MAN / Clean", "egr"][6] == "75.00 ± 0.00 [75.0, 75.0]"  # a tie
     f = stats.fisher_exact(8, 16, 2, 16)
     assert ["MAN / Clean", "EGR vs vanilla", "8/16", "2/16", f"{f.odds_ratio:.2f}", tables.format_p(f.pvalue)] in rows
-    assert md.count("EGR vs vanilla") == 1 + 4 + 2  # Suite 1; Suite 2 Wilcoxon SR (NAV), SR/EC/Dist (MAN); Fisher
+    assert md.count("EGR vs vanilla") == 1 + 5 + 2  # Suite 1; Suite 2 Wilcoxon SR/Dist (NAV), SR/EC/Dist (MAN); Fisher
     tex = paths["tex"].read_text()
     assert tex.count(r"\begin{table}") == 5 and r"\textbf{+4.00 $\pm$" in tex
     for kind in ("NAV", "MAN"):
@@ -381,3 +382,17 @@ def test_report_over_training_seeds_compares_egr_with_a_stratified_bootstrap(tmp
                                                          for r in recs if r["train_seed"] == 0))
     with pytest.raises(ValueError, match="share a method name and training seed"):
         report.render([tmp_path / "r"], tmp_path / "rep2")
+
+
+def test_report_tests_nav_final_distance_where_the_records_have_it(tmp_path):
+    recs = [dict(suite=2, ckpt_id=f"id_{m}", ckpt=f"{m}.pt", method=m, segment=f"nav{i}", kind="NAV",
+                 regime="Clean", trial=t, success=False, ec=None, dist=0.2, final_dist=(0.1 if m == "egr" else 0.3) + i,
+                 final_yaw_err=0.0) for m in ("vanilla", "egr") for i in range(6) for t in range(2)]
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    rows = _md_rows(report.render([tmp_path / "r"], tmp_path / "rep")["md"].read_text())
+    nav = {r[1]: r for r in rows if r[0] == "NAV / Clean" and r[1] in ("vanilla", "egr")}
+    assert nav["egr"][-1].startswith("**2.600 ± ") and nav["vanilla"][-1].startswith("2.800 ± ")  # lower is better
+    w = stats.wilcoxon_one_sided([0.1 + i for i in range(6)], [0.3 + i for i in range(6)], "final_dist")
+    assert ["Final dist", "NAV / Clean", "EGR vs vanilla", "6", "6", f"{w.statistic:.1f}",
+            tables.format_p(w.pvalue)] in rows and w.pvalue == 1 / 64  # every segment nearer: the exact floor

@@ -148,7 +148,8 @@ def test_wilcoxon_matches_scipy_and_direction():
     # Lower-is-better metrics: a smaller Delta / distance for EGR is significant under their own key.
     assert stats.wilcoxon_one_sided(reference, better, "delta").pvalue < 0.05
     assert stats.wilcoxon_one_sided(reference, better, "dist").alternative == "less"
-    assert stats.METRIC_DIRECTION == {"delta": "less", "sr": "greater", "ec": "greater", "dist": "less"}
+    assert stats.METRIC_DIRECTION == {"delta": "less", "sr": "greater", "ec": "greater", "dist": "less",
+                                      "final_dist": "less"}
 
 
 def _brute_force_p(d: np.ndarray, alternative: str) -> float:

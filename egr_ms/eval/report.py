@@ -11,7 +11,8 @@ Writes ``report.md`` and ``report.tex`` (the same tables), and ``suite2_sr_<kind
   (the mean training chunk of the segment's type, ``eval.baselines``) and the segments where the policy beats it
   (``mse_full < mse_const``). Records without ``mse_const`` (older runs, or no training demos) count as n/a.
 - Suite 2 (Table 2 / appendix Suite 2 tables): one row per (kind / regime, method): SR % mean ± SE [bootstrap CI]
-  over segments, the pooled n/N with its Wilson 95% interval, and for MAN and touch EC % and Dist (m) likewise.
+  over segments, the pooled n/N with its Wilson 95% interval, Dist (m) likewise, for MAN and touch EC %, and for
+  NAV the final distance to the work place (``final_dist``, where the records have it).
 - Significance (appendix C.3): one-sided paired Wilcoxon of EGR against each other method on per-segment Delta
   (Suite 1) and SR / EC / Dist (Suite 2), direction from ``stats.METRIC_DIRECTION``; two-sided Fisher exact on
   the pooled Suite 2 success counts with the odds ratio EGR / baseline.
@@ -185,13 +186,15 @@ def suite1_const_rows(records: list[dict]) -> list[dict]:
 
 
 # ---------------------------------------------------------------------------------------------------- Suite 2
-S2_HEADER = ["Condition", "Method", "n_seg", "SR %", "pooled", "Wilson 95% CI", "EC %", "Dist (m)"]
+S2_HEADER = ["Condition", "Method", "n_seg", "SR %", "pooled", "Wilson 95% CI", "EC %", "Dist (m)",
+             "Final dist (m)"]
+DISTANCES = ("dist", "final_dist")  # lower is better; metres, 3 digits
 
 
 def segment_values(recs: dict[str, list[dict]], metric: str) -> np.ndarray:
     """Per-segment values: SR and EC in % of the segment's trials, Dist the mean of per-trial minimum distances."""
-    if metric == "dist":
-        return np.array([np.mean([r["dist"] for r in rs]) for rs in recs.values()])
+    if metric in DISTANCES:
+        return np.array([np.mean([r[metric] for r in rs]) for rs in recs.values()])
     return np.array([100.0 * np.mean([bool(r[metric]) for r in rs]) for rs in recs.values()])
 
 
@@ -210,15 +213,18 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
         methods, cell = by_segment(records, kind, regime)
         if not cell[methods[0]]:
             continue
-        metrics = ("sr",) if kind == "NAV" else ("sr", "ec", "dist")
+        metrics = ("sr", "dist") if kind == "NAV" else ("sr", "ec", "dist")
+        if kind == "NAV" and all(r.get("final_dist") is not None for m in methods for rs in cell[m].values()
+                                 for r in rs):
+            metrics += ("final_dist",)  # records since the final pose was recorded
         in_bars = kind in KINDS  # the charts show the kinds; the MAN phases are table rows
-        key = {"sr": "success", "ec": "ec", "dist": "dist"}
+        key = {"sr": "success", "ec": "ec", "dist": "dist", "final_dist": "final_dist"}
         vals = {(m, k): segment_values(cell[m], key[k]) for m in methods for k in metrics}
         texts, means = {}, {}
         for m in methods:
             for k in metrics:
-                means[m, k], texts[m, k] = _mean_cell(vals[m, k], 3 if k == "dist" else 2)
-        best = {k: _best({m: means[m, k] for m in methods}, lower=k == "dist") for k in metrics}
+                means[m, k], texts[m, k] = _mean_cell(vals[m, k], 3 if k in DISTANCES else 2)
+        best = {k: _best({m: means[m, k] for m in methods}, lower=k in DISTANCES) for k in metrics}
         pooled = {m: (sum(bool(r["success"]) for rs in cell[m].values() for r in rs),
                       sum(len(rs) for rs in cell[m].values())) for m in methods}
         for m in methods:
@@ -227,7 +233,8 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
             cells = {k: tables.bold(texts[m, k]) if m in best[k] else texts[m, k] for k in metrics}
             rows.append({"Condition": f"{kind} / {regime}", "Method": m, "n_seg": len(cell[m]), "SR %": cells["sr"],
                          "pooled": f"{s}/{n}", "Wilson 95% CI": tables.format_ci((100 * lo, 100 * hi), 1),
-                         "EC %": cells.get("ec", "—"), "Dist (m)": cells.get("dist", "—")})
+                         "EC %": cells.get("ec", "—"), "Dist (m)": cells.get("dist", "—"),
+                         "Final dist (m)": cells.get("final_dist", "—")})
         if in_bars:
             bars[kind]["regimes"].append(regime)
             bars[kind]["cells"][regime] = {m: (means[m, "sr"], stats.mean_se(vals[m, "sr"])[1]) for m in methods}
@@ -236,7 +243,8 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
         for b in (m for m in methods if m != EGR):
             for k in metrics:
                 w = stats.wilcoxon_one_sided(vals[EGR, k], vals[b, k], k)
-                wil.append({"Metric": {"sr": "SR", "ec": "EC", "dist": "Dist"}[k], "Condition": f"{kind} / {regime}",
+                wil.append({"Metric": {"sr": "SR", "ec": "EC", "dist": "Dist", "final_dist": "Final dist"}[k],
+                            "Condition": f"{kind} / {regime}",
                             "Comparison": f"EGR vs {b}", "n_seg": w.n, "nonzero": w.n_nonzero,
                             "W": f"{w.statistic:.1f}", "p": tables.format_p(w.pvalue)})
             f = stats.fisher_exact(*pooled[EGR], *pooled[b])

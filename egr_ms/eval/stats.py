@@ -42,6 +42,7 @@ METRIC_DIRECTION: dict[str, str] = {
     "sr": "greater",  # Suite 2 success rate: EGR > baseline
     "ec": "greater",  # Suite 2 end-effector contact rate: EGR > baseline
     "dist": "less",  # Suite 2 minimum end-effector distance to the target: EGR < baseline
+    "final_dist": "less",  # Suite 2 NAV: the base's distance to its work place on the last frame: EGR < baseline
 }
 
 RATIO_MODES = ("of_means", "per_segment")
