@@ -36,12 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
-from egr_ms import layout
+from egr_ms import layout, sensors
 from egr_ms.demos import trajectory as tj
-from egr_ms.demos.dataset import STATE_DIM
+from egr_ms.demos.dataset import STATE_DIM, read_episode_images
 
 REPO_ID = "egr-ms/demos"  # LeRobot names a dataset by a hub repo id even when it only lives on disk
-IMAGE_SIZES = {"head": (64, 64), "left_wrist": (64, 64), "right_wrist": (64, 64), "tactile": (32, 32)}
 # state_vector's layout: qpos without the base's x / y / yaw joints, gripper widths, tool-centre poses (xyz, wxyz)
 STATE_NAMES = ([f"qpos_{i}" for i in range(3, 20)] + ["left_gripper_width", "right_gripper_width"]
                + [f"{side}_tcp_{c}" for side in ("left", "right") for c in ("x", "y", "z", "qw", "qx", "qy", "qz")])
@@ -66,7 +65,7 @@ def action_names() -> list[str]:
 def lerobot_features(video: bool = False) -> dict[str, dict]:
     """LeRobot's feature spec of our frames (module docstring)."""
     kind = "video" if video else "image"
-    feats = {f"observation.images.{s}": dict(dtype=kind, shape=(*IMAGE_SIZES[s], 3),
+    feats = {f"observation.images.{s}": dict(dtype=kind, shape=(*sensors.get(s).size, 3),
                                               names=["height", "width", "channels"]) for s in layout.SENSORS}
     feats["observation.state"] = dict(dtype="float32", shape=(STATE_DIM,), names=STATE_NAMES)
     feats["action"] = dict(dtype="float32", shape=(layout.ACTION_DIM,), names=action_names())
@@ -181,18 +180,12 @@ def _remove_empty_dirs(folder: Path) -> None:
 
 
 def _episode_images(ep) -> dict[str, np.ndarray]:
-    """{sensor: uint8 (T, H, W, 3)} the frames of an episode that have an action."""
-    g = tj.open_h5(ep.h5_path, ep.seed)
-    try:
-        out = {s: g[f"obs/sensor_data/{s}/rgb"][: ep.steps] for s in layout.SENSORS}
-    except KeyError as e:
-        raise tj.TrajectoryError(f"{ep.h5_path} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
-    finally:
-        g.file.close()
+    """{sensor: uint8 (T, H, W, 3)} the frames of an episode that have an action, at the sizes the export declares."""
+    out = read_episode_images(ep)
     for s, x in out.items():
-        if x.shape[1:] != (*IMAGE_SIZES[s], 3):
+        if x.shape[1:] != (*sensors.get(s).size, 3):
             raise tj.TrajectoryError(f"{ep.h5_path}: {s} images are {x.shape[1:]}, the export expects "
-                                     f"{(*IMAGE_SIZES[s], 3)}")
+                                     f"{(*sensors.get(s).size, 3)}")
     return out
 
 

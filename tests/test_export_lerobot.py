@@ -4,14 +4,14 @@ a missing or corrupt demo folder gives a clear error; an export is replaced only
 import numpy as np
 import pytest
 
-from egr_ms import export, layout
+from egr_ms import export, layout, sensors
 from egr_ms.demos import trajectory as tj
 from egr_ms.demos.dataset import state_vector
 
 pytest.importorskip("ledataset", reason="the [lerobot] extra is not installed")
 
 TASK = "EGR-PressButton-v0"
-SIZES = export.IMAGE_SIZES
+SIZES = {s.name: s.size for s in sensors.SENSORS}  # what the export declares (the sensor registry)
 
 
 def _episode(rng, steps: int, dart: bool) -> dict:

@@ -122,28 +122,24 @@ def read_episode_meta(task: str, seed: int, json_path: Path) -> dict:
 def load_episode(task: str, seed: int, json_path: Path) -> Episode:
     """Read an episode's metadata and small per-frame arrays (not its images)."""
     ep = read_episode_meta(task, seed, json_path)
-    g = tj.open_h5(json_path.with_suffix(".h5"), seed)
-    try:
+    with tj.reading(json_path.with_suffix(".h5"), seed) as g:
         agent = tj.read_tree(g["obs/agent"])
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
                        segments=ep["segments"], actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(),
                        evidence=g["evidence"][:], gate=g["gate"][:], segment=g["segment"][:])
-    except KeyError as e:
-        raise tj.TrajectoryError(f"{json_path.with_suffix('.h5')} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
-    finally:
-        g.file.close()
 
 
 def load_actions(task: str, seed: int, json_path: Path) -> EpisodeActions:
     """Read an episode's action labels (``trajectory.label_key``) and segments only: fast, no images or proprio."""
     ep = read_episode_meta(task, seed, json_path)
-    g = tj.open_h5(json_path.with_suffix(".h5"), seed)
-    try:
+    with tj.reading(json_path.with_suffix(".h5"), seed) as g:
         return EpisodeActions(task, seed, g[tj.label_key(g)][:], ep["segments"])
-    except KeyError as e:
-        raise tj.TrajectoryError(f"{json_path.with_suffix('.h5')} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
-    finally:
-        g.file.close()
+
+
+def read_episode_images(ep: Episode, sensors: Sequence[str] = layout.SENSORS) -> dict[str, np.ndarray]:
+    """{sensor: uint8 (T, H, W, 3)} the frames of ``ep`` that have an action, decoded from its HDF5."""
+    with tj.reading(ep.h5_path, ep.seed) as g:
+        return {s: g[f"obs/sensor_data/{s}/rgb"][: ep.steps] for s in sensors}
 
 
 class DemoDataset(torch.utils.data.Dataset):
@@ -173,16 +169,7 @@ class DemoDataset(torch.utils.data.Dataset):
     def cache_images(self) -> None:
         """Decode every episode's frames into memory now; later samples are served from there."""
         if self._images is None:
-            self._images = [self._decode(ep) for ep in self.episodes]
-
-    def _decode(self, ep: Episode) -> dict[str, np.ndarray]:
-        g = tj.open_h5(ep.h5_path, ep.seed)
-        try:
-            return {s: g[f"obs/sensor_data/{s}/rgb"][: ep.steps] for s in self.sensors}
-        except KeyError as e:
-            raise tj.TrajectoryError(f"{ep.h5_path} lacks {e} (schema {tj.SCHEMA_VERSION})") from e
-        finally:
-            g.file.close()  # no handle outlives the build: forked workers open their own
+            self._images = [read_episode_images(ep, self.sensors) for ep in self.episodes]
 
     @property
     def cache_bytes(self) -> int:

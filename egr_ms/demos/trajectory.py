@@ -28,8 +28,10 @@ tactile regime and horizon budget.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+from collections.abc import Iterator
 from pathlib import Path
 
 import h5py
@@ -127,6 +129,19 @@ def open_h5(h5_path: str | os.PathLike, seed: int) -> h5py.Group:
         f.close()
         raise TrajectoryError(f"{h5_path} has no group traj_{seed} (found {list(f.keys())[:5]})")
     return f[f"traj_{seed}"]
+
+
+@contextlib.contextmanager
+def reading(h5_path: str | os.PathLike, seed: int) -> Iterator[h5py.Group]:
+    """``open_h5`` for the block: a dataset the block asks for and the file lacks is a ``TrajectoryError`` naming
+    the file, and the file is closed afterwards (no handle outlives a read: forked workers open their own)."""
+    g = open_h5(h5_path, seed)
+    try:
+        yield g
+    except KeyError as e:
+        raise TrajectoryError(f"{h5_path} lacks {e} (schema {SCHEMA_VERSION})") from e
+    finally:
+        g.file.close()
 
 
 def list_episodes(task_dir: str | os.PathLike) -> list[int]:
