@@ -232,6 +232,17 @@ def images_to_float(images: Mapping[str, torch.Tensor]) -> dict[str, torch.Tenso
     return out
 
 
+def float_to_uint8(x: torch.Tensor) -> torch.Tensor:
+    """``images_to_float``'s inverse for one image or a batch: float (..., 3, H, W) in [-1, 1] -> uint8 (..., H, W, 3),
+    clipped and rounded to the nearest level (exact for views made from uint8 pictures, and for the -1 fill).
+
+    >>> u = torch.tensor([0, 1, 128, 255], dtype=torch.uint8).view(1, 1, 4, 1).expand(1, 1, 4, 3).contiguous()
+    >>> bool((float_to_uint8(images_to_float({"x": u})["x"]) == u).all())
+    True
+    """
+    return ((x.float().clamp(-1.0, 1.0) + 1.0) * 127.5).round().to(torch.uint8).movedim(-3, -1)
+
+
 def sincos_2d(gh: int, gw: int, dim: int) -> torch.Tensor:
     """(gh * gw, dim) fixed 2-D sin-cos positions of a patch grid (MAE/ViT style)."""
     y, x = torch.meshgrid(torch.arange(gh), torch.arange(gw), indexing="ij")

@@ -35,6 +35,7 @@ import torch
 
 from egr_ms import layout, wire
 from egr_ms import sensors as sensor_registry
+from egr_ms.policy import float_to_uint8
 from egr_ms.train.checkpoint import CheckpointError
 
 RECV_TIMEOUT_S = 600.0  # per answer; an openpi server's first call may compile its model for minutes
@@ -155,14 +156,5 @@ class RemoteRunner:
 
 
 def uint8_images(x: torch.Tensor) -> np.ndarray:
-    """(B, H, W, 3) uint8 from uint8 (B, H, W, 3) or float (B, 3, H, W) in [-1, 1] (``policy.images_to_float``'s
-    inverse, rounded to the nearest uint8: exact for views that came from uint8 pictures, and for -1 fills).
-
-    >>> u = torch.tensor([0, 1, 128, 255], dtype=torch.uint8).view(1, 1, 4, 1).expand(1, 1, 4, 3).contiguous()
-    >>> from egr_ms.policy import images_to_float
-    >>> bool((torch.from_numpy(uint8_images(images_to_float({"x": u})["x"])) == u).all())
-    True
-    """
-    if x.dtype == torch.uint8:
-        return x.cpu().numpy()
-    return ((x.float() + 1.0) * 127.5).round().clamp(0, 255).to(torch.uint8).permute(0, 2, 3, 1).cpu().numpy()
+    """(B, H, W, 3) uint8 numpy from uint8 (B, H, W, 3) or float (B, 3, H, W) in [-1, 1] (``policy.float_to_uint8``)."""
+    return (x if x.dtype == torch.uint8 else float_to_uint8(x)).cpu().numpy()

@@ -39,6 +39,7 @@ from egr_ms.eval import regimes as rg
 from egr_ms.eval.policies import ENV_IMAGE_SIZES, Policy, float_views, predict_rows
 from egr_ms.eval.results import SUITE2_FILE, SUITE2_KEY, JsonlLog, check_settings
 from egr_ms.eval.rollout import TrialSpec, make_trial_vector
+from egr_ms.policy import float_to_uint8
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +106,7 @@ def tile_views(views: dict[str, torch.Tensor], height: int = 64) -> np.ndarray:
 
     tiles = []
     for s in layout.SENSORS:
-        img = ((views[s].permute(1, 2, 0).clamp(-1, 1) + 1) * 127.5).round().byte().numpy()
+        img = float_to_uint8(views[s]).numpy()
         scale = height / img.shape[0]
         img = cv2.resize(img, (round(img.shape[1] * scale), height), interpolation=cv2.INTER_NEAREST)
         tiles += [img[..., ::-1], np.full((height, 2, 3), 255, np.uint8)]
