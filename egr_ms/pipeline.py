@@ -115,6 +115,8 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
     import sys
     from concurrent.futures import ThreadPoolExecutor
 
+    from tqdm import tqdm
+
     from egr_ms.progress import ENV_VAR, follow
 
     progress_files = {}
@@ -127,12 +129,12 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
         folder.mkdir(parents=True, exist_ok=True)
         progress_files[name] = folder / PROGRESS_FILE
         progress_files[name].unlink(missing_ok=True)
-        tqdm_write(f"{stage} {name}: started (log {folder / f'{stage}.log'})")
+        tqdm.write(f"{stage} {name}: started (log {folder / f'{stage}.log'})")
         t0 = time.perf_counter()
         with open(folder / f"{stage}.log", "a") as log:
             env = dict(os.environ, OMP_NUM_THREADS="1", **{ENV_VAR: str(progress_files[name])})
             code = subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=env).returncode
-        tqdm_write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
+        tqdm.write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
                    f"{(time.perf_counter() - t0) / 60:.1f} min")
         return name, code
 
@@ -143,13 +145,6 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
     failed = [n for n, c in codes.items() if c != 0]
     if failed:
         raise RuntimeError(f"{stage} failed for {failed}; see {out / stage}/<method>/{stage}.log")
-
-
-def tqdm_write(line: str) -> None:
-    """Print ``line`` above any live progress lines."""
-    from tqdm import tqdm
-
-    tqdm.write(line)
 
 
 def stage_train(out: Path, profile: Profile) -> Path:
@@ -242,7 +237,7 @@ def _report_dir(profile: Profile) -> str:
     """The shard's report folder: ``report`` at training seed 0, ``report/seed<K>`` at seed K (one seed's runs).
     When shards of several seeds share the run folder, ``report/all_seeds`` covers every one of them, with the
     tables over seeds (``eval.report.seed_rows``)."""
-    return "report" if profile.train.seed == 0 else f"report/seed{profile.train.seed}"
+    return f"report/{profile.shard}" if profile.shard else "report"
 
 
 PUBLISHED = {".json", ".jsonl", ".csv", ".md", ".tex", ".png", ".txt"}
@@ -322,7 +317,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars (for logs): a line as each stage and run starts and ends")
     args = parser.parse_args(argv)
-    if args.quiet:  # tqdm reads its defaults from TQDM_* variables; the subprocesses inherit it
+    if args.quiet:  # every bar checks it (progress.quiet), here and in the subprocesses, which inherit it
         os.environ["TQDM_DISABLE"] = "1"
     try:
         profile = get_profile(args.profile)
@@ -335,7 +330,7 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error(str(e))
     out = Path(args.out or f"runs/{profile.name}")
     out.mkdir(parents=True, exist_ok=True)
-    shard = "" if profile.train.seed == 0 else f"_seed{profile.train.seed}"  # seed K's files beside seed 0's
+    shard = f"_{profile.shard}" if profile.shard else ""  # seed K's files beside seed 0's
     write_json(out / f"profile{shard}.json", asdict(profile))  # every size and seed this run used
     summary = {}
     for name, (outputs, run) in STAGES.items():

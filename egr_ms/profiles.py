@@ -62,12 +62,16 @@ class Profile:
             check_choice("study method", m, STUDY_METHODS)
 
     @property
+    def shard(self) -> str:
+        """The training seed's shard name: "" at seed 0 (the plain layout), ``seed<K>`` at seed K."""
+        return "" if self.train.seed == 0 else f"seed{self.train.seed}"
+
+    @property
     def runs(self) -> dict[str, str]:
         """run name -> study method, for this profile's training seed (``train.seed``): the run folder under
         train/, eval/ and probe/ is the method's name at seed 0 and ``<method>_seed<K>`` at seed K, so the shards
         of several seeds live side by side in one run folder."""
-        seed = self.train.seed
-        return {(m if seed == 0 else f"{m}_seed{seed}"): m for m in (self.methods or tuple(STUDY_METHODS))}
+        return {(f"{m}_{self.shard}" if self.shard else m): m for m in (self.methods or tuple(STUDY_METHODS))}
 
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M

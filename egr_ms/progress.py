@@ -78,15 +78,13 @@ def read_progress(path: str | os.PathLike) -> dict | None:
         return None
 
 
-def follow(files: dict[str, Path], running: Callable[[], bool], silent: bool | None = None,
-           poll_s: float = 1.0) -> None:
+def follow(files: dict[str, Path], running: Callable[[], bool], poll_s: float = 1.0) -> None:
     """Draw one tqdm line per name in ``files`` (name -> progress file) until ``running()`` is False.
 
     A line appears when its run writes its first state and follows it: a new bar in the run (say Suite 1, then
-    Suite 2) restarts the line with that bar's description and total. ``silent`` (default ``quiet()``): no lines,
-    only waiting.
+    Suite 2) restarts the line with that bar's description and total. When ``quiet()``: no lines, only waiting.
     """
-    silent = quiet() if silent is None else silent
+    silent = quiet()
     bars: dict[str, tqdm] = {}
     seen: dict[str, tuple] = {}
     try:
