@@ -31,6 +31,7 @@ class ZeroRunner:
     def __init__(self, chunk: int, action_dim: int = 12):
         self.cfg = SimpleNamespace(chunk=chunk, action_dim=action_dim)
         self.sensors = ("head",)
+        self.train_config = {}  # the runner interface's training config: no seed to report
 
     def predict(self, images, state, instructions, noise=None):
         return torch.zeros(state.shape[0], self.cfg.chunk, self.cfg.action_dim)

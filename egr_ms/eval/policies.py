@@ -54,7 +54,7 @@ class Policy:
     def train_seed(self) -> int | None:
         """The training seed (``TrainConfig.seed``: initialisation, batch and noise draws) of the checkpoint; None
         for a policy that does not say (a remote one). Records carry it, so a report can aggregate over seeds."""
-        seed = getattr(self.runner, "train_config", {}).get("seed")  # a runner may have no training config
+        seed = self.runner.train_config.get("seed")
         return None if seed is None else int(seed)
 
 
