@@ -35,15 +35,16 @@ import contextlib
 import json
 import logging
 from collections import OrderedDict
-from dataclasses import dataclass
+from dataclasses import astuple, dataclass
 from functools import partial
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from egr_ms import layout, sensors
+from egr_ms import layout
 from egr_ms.envs.room import wrap_angle
+from egr_ms.eval.regimes import DISTRACTORS
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
 
@@ -56,8 +57,7 @@ class TrialSpec:
     regime: str
     trial: int
     distractor_seed: int | None = None  # RealDistractor: place_distractors(seed=...) after the restore
-    # (where, camera, count), as regimes.DISTRACTORS: on the head camera's view
-    distractors: tuple[str, str, int] = ("camera", sensors.names(role="head")[0], 2)
+    distractors: tuple[str, str, int] = astuple(DISTRACTORS)  # (where, camera, count), regimes.DISTRACTORS
 
 
 @contextlib.contextmanager

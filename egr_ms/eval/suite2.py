@@ -27,7 +27,7 @@ import json
 import logging
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import astuple, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -93,9 +93,8 @@ def _start(seg, regime: str, trial: int, operator: Operator) -> tuple[_Live, Tri
                  torch.Generator().manual_seed(rg.stable_seed("noise", seed)),
                  torch.Generator().manual_seed(rg.stable_seed("corrupt", seed, regime)),
                  start_sequence(operator, layout.SENSORS))
-    d = rg.DISTRACTORS
     spec = TrialSpec(seg, regime, trial, rg.distractor_seed(seed) if regime == "RealDistractor" else None,
-                     (d.where, d.camera, d.count))
+                     astuple(rg.DISTRACTORS))  # read at each trial: a caller may set another placement
     return live, spec
 
 
