@@ -26,7 +26,8 @@ Choices where the paper is not explicit:
   probability ``augment_p`` as plain augmentation of the flow loss, without consistency terms.
 
 Each method's loss is its own function (``vanilla_loss``, ``moddrop_loss``, ``augment_loss``, ``egr_loss``) over
-the shared clean pass ``flow_pass``; ``egr_ms.methods`` registers them by name and ``training_loss`` dispatches.
+the shared clean pass ``flow_pass``; ``method_loss`` adds a loss's terms up, and ``egr_ms.methods`` registers the
+losses by name (``methods.training_loss`` dispatches).
 
 Efficiency, none of which changes the value of the loss (tests compare against the unskipped computation):
 the clean pass's velocity is both L_flow's prediction and the consistency target; rows whose weight (gate
@@ -247,7 +248,7 @@ class FlowPass:
 @dataclass
 class MethodLoss:
     """What a method's loss returns: its clean pass, the weighted extra terms added to L_flow in order, and metrics
-    (e.g. L_inv) that override ``training_loss``'s defaults."""
+    (e.g. L_inv) that override ``method_loss``'s defaults."""
 
     flow: FlowPass
     terms: list[torch.Tensor] = field(default_factory=list)  # each a () tensor, already weighted (lambda * L)
@@ -309,7 +310,7 @@ def moddrop_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Ge
 def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, *, skip_zero: bool = True,
              reencode_all: bool = False) -> MethodLoss:
     """L_flow + lambda_inv L_inv + lambda_suff L_suff (module docstring); ``skip_zero`` and ``reencode_all`` as in
-    ``training_loss``."""
+    ``method_loss``."""
     sensors, amask = policy.cfg.sensors, batch["action_mask"]
     if batch["evidence"].shape[1] != len(sensors):
         raise ValueError(f"evidence has {batch['evidence'].shape[1]} columns for sensors {sensors}")

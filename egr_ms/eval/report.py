@@ -269,16 +269,16 @@ def seed_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
         return [], []
     per_seed, comparisons = [], []
     for kind, regime in _panels(records, skip_clean=False):
-        by: dict[str, dict] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+        by: dict[str, dict] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))  # method, seed, segment
         for r in records:
             if r["regime"] == regime and in_group(r, kind):
-                by[r["method"]][r.get("train_seed")][r["segment"]].append(bool(r["success"]))
+                by[r["method"]][r.get("train_seed")][r["segment"]].append(r)
         methods = method_order(by)
         for m in methods:
             for k in sorted(by[m], key=lambda x: (x is None, x)):
-                sr = [100.0 * np.mean(v) for v in by[m][k].values()]
+                sr = segment_values(by[m][k], "success")
                 per_seed.append({"Condition": f"{kind} / {regime}", "Method": m, "seed": k, "n_seg": len(sr),
-                                 "SR %": f"{np.mean(sr):.1f}"})
+                                 "SR %": f"{sr.mean():.1f}"})
         if EGR not in methods:
             continue
         for b in (m for m in methods if m != EGR):
@@ -286,7 +286,8 @@ def seed_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
             common = sorted(set.intersection(*(set(run) for run in runs)))
             if not common:
                 continue
-            mat = {m: np.array([[100.0 * np.mean(by[m][k][sg]) for sg in common] for k in by[m]]) for m in (EGR, b)}
+            mat = {m: np.stack([segment_values({sg: by[m][k][sg] for sg in common}, "success") for k in by[m]])
+                   for m in (EGR, b)}  # (seeds, segments) SR %
             c = stats.compare_over_seeds(mat[EGR], mat[b])
             avg = {m: mat[m].mean(axis=0) for m in (EGR, b)}
             w = stats.wilcoxon_one_sided(avg[EGR], avg[b], "sr")
