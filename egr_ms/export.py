@@ -120,7 +120,6 @@ def export_lerobot(data: str | os.PathLike, out: str | os.PathLike, video: bool 
     ``out``; returns a summary (episodes, frames, tasks, out). Raises ``TrajectoryError`` for a missing, empty or
     corrupt demo folder, ``FileExistsError`` when ``out`` exists and not ``force``."""
     from egr_ms.demos.dataset import find_episodes, load_episode
-    from egr_ms.envs.base_env import CONTROL_FREQ
 
     out = Path(out)
     if out.exists() and not force:
@@ -132,7 +131,7 @@ def export_lerobot(data: str | os.PathLike, out: str | os.PathLike, video: bool 
     if tmp.exists():
         shutil.rmtree(tmp)
     try:
-        ds = LeRobotDataset.create(REPO_ID, fps=CONTROL_FREQ, features=lerobot_features(video), root=tmp,
+        ds = LeRobotDataset.create(REPO_ID, fps=layout.CONTROL_FREQ, features=lerobot_features(video), root=tmp,
                                    robot_type="egr_bimanual", use_videos=video, vcodec="h264")
         _write_episodes(ds, episodes, progress)
         _remove_empty_dirs(tmp / "images")  # LeRobot's staging folders of the PNGs, empty once embedded
@@ -143,7 +142,7 @@ def export_lerobot(data: str | os.PathLike, out: str | os.PathLike, video: bool 
         if tmp.exists():
             shutil.rmtree(tmp)
     return dict(out=str(out), episodes=len(episodes), frames=sum(ep.steps for ep in episodes),
-                tasks=sorted({ep.instruction for ep in episodes}), fps=CONTROL_FREQ)
+                tasks=sorted({ep.instruction for ep in episodes}), fps=layout.CONTROL_FREQ)
 
 
 def _write_episodes(ds, episodes: list, progress: bool) -> None:

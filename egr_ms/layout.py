@@ -21,6 +21,7 @@ LEFT_GRIPPER = slice(7, 8)
 RIGHT_ARM = slice(8, 11)
 RIGHT_GRIPPER = slice(11, 12)
 ACTION_DIM = 12
+CONTROL_FREQ = 20  # Hz: control steps (actions, recorded frames) per second; the envs' SimConfig
 
 ACTION_SLICES = {
     "base": BASE,

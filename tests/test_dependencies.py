@@ -23,6 +23,7 @@ SIM_FREE = (  # modules, or packages with everything under them
     "egr_ms.objective", "egr_ms.policy", "egr_ms.policy_runner", "egr_ms.profiles", "egr_ms.sensors",
     "egr_ms.train", "egr_ms.demos.trajectory", "egr_ms.demos.dataset", "egr_ms.demos.benchmark",
     "egr_ms.eval.baselines", "egr_ms.eval.results", "egr_ms.eval.stats", "egr_ms.eval.tables",
+    "egr_ms.export", "egr_ms.wire",  # the LeRobot export reads demos only; the wire format is msgpack
 )
 ENV_SIDE_MAY_NOT_IMPORT = ("egr_ms.policy", "egr_ms.train", "egr_ms.eval")
 

@@ -26,7 +26,6 @@ from egr_ms.envs.robot import CONTROL_MODES, MobileBimanual
 from egr_ms.envs.robot_urdf import ROBOT_UID
 from egr_ms.envs.tactile_pad import TactilePad
 
-CONTROL_FREQ = 20  # Hz, control steps per second (the demos' frame rate)
 CAMERA_FIELDS = ("width", "height", "fov", "near", "far", "pose", "shader_pack")
 
 
@@ -82,7 +81,7 @@ class BimanualEnv(BaseEnv):
 
     @property
     def _default_sim_config(self):
-        return SimConfig(sim_freq=100, control_freq=CONTROL_FREQ)
+        return SimConfig(sim_freq=100, control_freq=layout.CONTROL_FREQ)
 
     @property
     def _default_human_render_camera_configs(self):
