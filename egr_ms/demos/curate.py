@@ -212,8 +212,7 @@ def build(data: Path, out: Path) -> dict:
     segments, passed_rows, states = [], [], {}
     for task, seed, json_path in tqdm(episodes, desc="curate", unit="ep", disable=quiet()):
         meta = tj.read_meta(json_path)["episodes"][0]
-        g = tj.open_h5(json_path.with_suffix(".h5"), seed)
-        try:
+        with tj.reading(json_path.with_suffix(".h5"), seed) as g:  # a missing dataset: an error naming the file
             E, G, actions = g["evidence"][:], g["gate"][:], g["actions"][:]
             contact_id = g["obs/extra/tactile_contact_id"][:]
             for s in meta["segments"]:
@@ -238,8 +237,6 @@ def build(data: Path, out: Path) -> dict:
                 segments.append(seg)
                 states[seg.id] = (tj.read_tree(g["env_states"], s["start"]),
                                   actions[s["start"]: min(len(actions), s["end"] + bm.CHUNK_MAX - 1)])
-        finally:
-            g.file.close()
     out.mkdir(parents=True, exist_ok=True)
     with atomic_path(out / "snapshots.h5") as tmp:
         with h5py.File(tmp, "w") as f:
