@@ -70,6 +70,10 @@ class Method:
     trains: str | None = None  # a variant: the registered method it trains
     egr: tuple[tuple[str, Any], ...] = ()  # a variant: the EGRConfig fields it sets, as (field, value) pairs
     study: bool = False  # one of the runs ``python -m egr_ms.pipeline`` trains and evaluates
+    # optimizer-step time relative to vanilla's at the same batch (``python -m egr_ms.bench train``; a variant
+    # costs what the method it trains costs): the pipeline starts the longest runs first, so that a run that
+    # starts last is a short one
+    step_cost: float = 1.0
 
     def __post_init__(self):
         if not _NAME.match(self.name):
@@ -142,6 +146,12 @@ def study_flags() -> dict[str, tuple[str, ...]]:
     return {n: m.flags for n, m in METHODS.items() if m.study}
 
 
+def step_cost(name: str) -> float:
+    """A registered method's (or variant's) optimizer-step time relative to vanilla's (``Method.step_cost``)."""
+    m = get_method(name)
+    return get_method(m.trains).step_cost if m.is_variant else m.step_cost
+
+
 def run_name(method: str, egr: Mapping[str, Any]) -> str:
     """The name a run of ``method`` with EGRConfig fields ``egr`` (a dict; missing fields match nothing) goes by:
     the variant of ``method`` whose fields it has, else ``method``."""
@@ -171,14 +181,17 @@ def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: EGRConfi
     return method_loss(policy, batch, trainable(method).resolve_loss(), cfg, generator, **options)
 
 
-# --- the study's methods: the paper's three, then the two ablations a reviewer asks for (is EGR just augmentation?
-# does the evidence matter?). Losses in egr_ms.objective, where they are documented.
+# --- the study's methods: the paper's three, then the ablations a reviewer asks for (is EGR just augmentation? does
+# the evidence matter? is the touch slides' shut gate what holds EGR back there?). Losses in egr_ms.objective, where
+# they are documented. EGR's step_cost: 0.365 s against 0.129 s per step at batch 16, one thread (2.8x)
 register_method(Method("vanilla", "egr_ms.objective:vanilla_loss", "vanilla", order=0, study=True))
 register_method(Method("moddrop", "egr_ms.objective:moddrop_loss", "ModDrop", ("--moddrop",), order=1, study=True,
                        help="ModDrop: replace each sensor's tokens by its mask token with probability p"))
-register_method(Method("egr", "egr_ms.objective:egr_loss", "EGR", ("--egr",), order=4, study=True,
+register_method(Method("egr", "egr_ms.objective:egr_loss", "EGR", ("--egr",), order=4, study=True, step_cost=2.8,
                        help="EGR: the flow loss plus the evidence-gated invariance and sufficiency terms"))
 register_method(Method("augment", "egr_ms.objective:augment_loss", "augment", ("--augment",), order=2, study=True,
                        help="ablation: EGR's corruption as plain augmentation, no consistency losses"))
 register_method(Method("egr_uniform", None, "EGR uniform", ("--egr", "--gating", "uniform"), order=3, trains="egr",
                        egr=(("gating", "uniform"),), study=True))
+register_method(Method("egr_contact", None, "EGR contact gate", ("--egr", "--gate", "contact"), order=4, trains="egr",
+                       egr=(("gate", "contact"),), study=True))

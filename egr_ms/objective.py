@@ -23,7 +23,9 @@ Choices where the paper is not explicit:
   all sensors of a sample at once (one is restored at random), so the marginal rate is p - p^M / M.
 - Ablations: ``gating="uniform"`` sets every hinge weight to 1 (the global gate stays, see ``use_global_gate``),
   which removes the evidence's choice of sensor; ``method="augment"`` applies C_m to each (sample, sensor) with
-  probability ``augment_p`` as plain augmentation of the flow loss, without consistency terms.
+  probability ``augment_p`` as plain augmentation of the flow loss, without consistency terms; ``gate="contact"``
+  (ours) opens the global gate also while the pad touches a task object, so that a touch slide, where phi_task is
+  high only on the feature, trains the invariance to its useless cameras.
 
 Each method's loss is its own function (``vanilla_loss``, ``moddrop_loss``, ``augment_loss``, ``egr_loss``) over
 the shared clean pass ``flow_pass``; ``method_loss`` adds a loss's terms up, and ``egr_ms.methods`` registers the
@@ -50,6 +52,7 @@ from egr_ms.policy import FlowPolicy, flow_target, images_to_float, interpolate,
 
 ESTIMATORS = ("is", "full")
 GATINGS = ("evidence", "uniform")
+GATES = ("evidence", "contact")
 
 
 @dataclass(frozen=True)
@@ -74,6 +77,10 @@ class EGRConfig:
     # --- ablations and baselines ---
     gating: str = "evidence"  # "evidence": hinge weights of E; "uniform": every sensor weighted 1
     use_global_gate: bool = True  # multiply the regularisers by G (Sec. 3.2); False ignores G
+    # "evidence": G as the paper defines it; "contact" (ablation, ours): G is also open while the pad touches a task
+    # object. Why: on a touch slide phi_task is high only on the feature, so G is shut on 84-92% of the slide's
+    # frames and the invariance to the useless cameras is never trained there
+    gate: str = "evidence"
     augment_p: float = 0.25  # "augment": per-(sample, sensor) probability of C_m (our choice, = ModDrop's p)
     moddrop: ModDropConfig = field(default_factory=ModDropConfig)
 
@@ -86,6 +93,8 @@ class EGRConfig:
             raise ValueError(f"unknown estimator {self.estimator!r}; choose from {', '.join(ESTIMATORS)}")
         if self.gating not in GATINGS:
             raise ValueError(f"unknown gating {self.gating!r}; choose from {', '.join(GATINGS)}")
+        if self.gate not in GATES:
+            raise ValueError(f"unknown gate {self.gate!r}; choose from {', '.join(GATES)}")
         if not 0.0 <= self.augment_p < 1.0:
             raise ValueError(f"augment_p must be in [0, 1), got {self.augment_p}")
 
@@ -317,7 +326,12 @@ def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Genera
     f = flow_pass(policy, batch, g)
     b, dev = amask.shape[0], amask.device
     target = f.v.detach() if cfg.detach_clean else f.v
-    w_inv, w_suff = regulariser_weights(batch["evidence"], batch["gate"], cfg)
+    gate = batch["gate"]
+    if cfg.gate == "contact":
+        if "pad_on_task" not in batch:
+            raise ValueError("EGR with gate='contact' needs the batch's pad_on_task (B,) bool (demos.dataset)")
+        gate = gate | batch["pad_on_task"]
+    w_inv, w_suff = regulariser_weights(batch["evidence"], gate, cfg)
     terms = {"inv": (w_inv, cfg.lambda_inv), "suff": (w_suff, cfg.lambda_suff)}
     pairs, corrupted = {}, []
     for name, (w, _) in terms.items():  # draws in a fixed order: inv's C_m and m*, then suff's
@@ -345,7 +359,7 @@ def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Genera
         weighted.append(lam * term)
         metrics[f"L_{name}"] = term.item()
         metrics[f"{name}_active"] = (w > 0).float().mean().item()
-    metrics["gate_frac"] = batch["gate"].float().mean().item()
+    metrics["gate_frac"] = gate.float().mean().item()
     return MethodLoss(f, weighted, metrics)
 
 

@@ -45,6 +45,7 @@ from pathlib import Path
 
 from egr_ms.choices import check_choice
 from egr_ms.fileio import write_json
+from egr_ms.methods import step_cost
 from egr_ms.profiles import Profile, get_profile
 
 
@@ -106,8 +107,8 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
 
 def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
     """Run ``command(run) -> argv`` for every run of the profile (``Profile.runs``: a study method at the training
-    seed), ``profile.parallel_runs`` processes at a time (one thread each), logging to
-    ``out/<stage>/<run>/<stage>.log``; a run whose ``command`` is None is done.
+    seed), ``profile.parallel_runs`` processes at a time (one thread each), the costliest methods first
+    (``methods.step_cost``), logging to ``out/<stage>/<run>/<stage>.log``; a run whose ``command`` is None is done.
 
     Each run reports its progress bar to ``out/<stage>/<name>/progress.json`` (``egr_ms.progress``), and this
     process draws one live line per run from them; a line is also printed as each run starts and ends."""
@@ -138,8 +139,9 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
                    f"{(time.perf_counter() - t0) / 60:.1f} min")
         return name, code
 
+    longest_first = sorted(profile.runs, key=lambda n: -step_cost(profile.runs[n]))  # stable: ties keep their order
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
-        futures = [pool.submit(run, name) for name in profile.runs]
+        futures = [pool.submit(run, name) for name in longest_first]
         follow(progress_files, lambda: not all(f.done() for f in futures))
         codes = dict(f.result() for f in futures)
     failed = [n for n, c in codes.items() if c != 0]

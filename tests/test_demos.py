@@ -234,8 +234,13 @@ def test_regimes_corrupt_the_right_sensors():
         "Clean": [], "NoUseless": ["right_wrist", "tactile"], "UsefulOnly": ["head", "right_wrist", "tactile"]}
     assert curate.regime_sensors("NAV", np.array([False, True, True, True]), mean_e) == {
         "Clean": [], "SingleUseful": ["left_wrist", "right_wrist", "tactile"]}
-    assert curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e) == {
-        "Clean": [], "SingleUseful": ["head", "left_wrist", "right_wrist"], "RealDistractor": []}
+    assert curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e, "right") == {
+        "Clean": [], "OneUseless": ["right_wrist"], "SingleUseful": ["head", "left_wrist", "right_wrist"],
+        "RealDistractor": []}
+    assert curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e, "left")["OneUseless"] == [
+        "left_wrist"]
+    with pytest.raises(ValueError, match="no single wrist camera on the None hand"):
+        curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e)
 
 
 def test_funnel_counts_in_the_papers_layout():
@@ -376,7 +381,10 @@ def test_touch_demos_show_the_stop_they_end_with(tmp_path, monkeypatch):
     held = ep.actions[-settle + 2:, layout.RIGHT_ARM][:, 1]  # two frames in: the stop has settled
     assert slide_speed > 0.03 and (np.abs(held) < 0.2 * slide_speed).all()
     assert (ep.evidence[-settle:, layout.SENSORS.index(layout.TACTILE)] > 0.9).all()  # the pad is on the code
-    DemoDataset(tmp_path)[len(DemoDataset(tmp_path)) - 1]  # every frame's segment is one of the episode's
+    on = ep.pad_on_task[slide["start"]: slide["end"]]  # what EGR's contact gate ablation opens on
+    assert not ep.pad_on_task[0] and on.mean() >= 0.8, on.mean()  # T1: the pad is on the rod through the slide
+    last = DemoDataset(tmp_path)[len(DemoDataset(tmp_path)) - 1]  # every frame's segment is one of the episode's
+    assert last["pad_on_task"].dtype == torch.bool and bool(last["pad_on_task"])
     from egr_ms.demos.dataset import find_episodes, load_actions
 
     (read,) = [load_actions(*e) for e in find_episodes(tmp_path)]  # Suite 1's constant baseline reads it

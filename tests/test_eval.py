@@ -57,6 +57,7 @@ def test_each_regime_corrupts_exactly_its_sensors():
                 assert named["SingleUseful"] == set(layout.SENSORS) - {keep}
             if kind == "touch":
                 assert named["RealDistractor"] == set()  # physical distractors instead of the operator
+                assert named["OneUseless"] == {f"{seg.arm}_wrist"} and named["OneUseless"] <= set(seg.useless)
             other = next(r for r in regimes.REGIMES if r not in seg.regimes)
             with pytest.raises(ValueError, match=f"does not apply to {kind} segment"):
                 regimes.regime_mask(seg, other)
@@ -111,8 +112,8 @@ def test_padded_prediction_is_batch_invariant(ckpt):
 def test_applicable_expands_all_and_names_the_kinds_a_regime_fits():
     segs = _one_of_each_kind()
     pairs = regimes.applicable(segs["NAV"] + segs["touch"], "all")
-    assert {r for _, r in pairs} == {"Clean", "SingleUseful", "RealDistractor"}
-    assert len(pairs) == 2 * len(segs["NAV"]) + 3 * len(segs["touch"])
+    assert {r for _, r in pairs} == {"Clean", "SingleUseful", "OneUseless", "RealDistractor"}
+    assert len(pairs) == 2 * len(segs["NAV"]) + 4 * len(segs["touch"])
     with pytest.raises(ValueError, match=r"applies to MAN \(Clean\+NoUseless\+UsefulOnly\) segments"):
         regimes.applicable(segs["NAV"], "NoUseless")
 
@@ -168,7 +169,7 @@ def test_cli_errors_name_the_problem(ckpt, tmp_path, capsys):
 
     assert "unknown regime 'UsefullOnly' (did you mean 'UsefulOnly'?)" in err("--regime", "UsefullOnly")
     msg = err("--regime", "RealDistractor", "--kinds", "NAV,MAN")
-    assert "applies to none of the" in msg and "touch (Clean+SingleUseful+RealDistractor)" in msg
+    assert "applies to none of the" in msg and "touch (Clean+OneUseless+SingleUseful+RealDistractor)" in msg
     other = untrained_checkpoint(tmp_path / "other.pt", ["x"], policy_config=replace(
         TINY, sensors=("head", "left_wrist", "right_wrist", "gelsight_left")))
     msg = err("--ckpt", str(other))
@@ -234,7 +235,8 @@ def _fixtures(root):
         d = root / m
         d.mkdir()
         s1 = [dict(suite=1, ckpt_id=f"id_{m}", ckpt=f"{m}.pt", method=m, segment=f"man{i}", kind="MAN",
-                   regime="NoUseless", mse_full=full[i], mse_corrupt=corrupt[m][i]) for i in range(4)]
+                   regime="NoUseless", mse_full=full[i], mse_corrupt=corrupt[m][i],
+                   pred_shift=corrupt[m][i] - full[i]) for i in range(4)]
         s2 = [dict(suite=2, ckpt_id=f"id_{m}", ckpt=f"{m}.pt", method=m, segment=f"nav{i}", kind="NAV",
                    regime="Clean", trial=k, success=k < nav_success[m][i], ec=None, dist=0.5)
               for i in range(3) for k in range(4)]
@@ -263,7 +265,12 @@ def test_report_renders_the_expected_tables(tmp_path):
     assert row["MAN / NoUseless", "vanilla"][5].startswith("+60.00 ± ")
     assert row["MAN / NoUseless", "egr"][5].startswith("**+4.00 ± ")
     w = stats.wilcoxon_one_sided(np.subtract(corrupt["egr"], full), np.subtract(corrupt["vanilla"], full), "delta")
-    assert ["MAN / NoUseless", "EGR vs vanilla", "4", f"{w.statistic:.1f}", tables.format_p(w.pvalue)] in rows
+    assert ["MAN / NoUseless", "EGR vs vanilla", "Delta", "4", f"{w.statistic:.1f}", tables.format_p(w.pvalue)] in rows
+    # the prediction shift: EGR's is the smaller on every segment (bold), and the same test on it
+    assert row["MAN / NoUseless", "egr"][6].startswith("**0.0010 ± ") and row["MAN / NoUseless", "vanilla"][6] == \
+        "0.0150 ± 0.0029"
+    w = stats.wilcoxon_one_sided(np.subtract(corrupt["egr"], full), np.subtract(corrupt["vanilla"], full), "less")
+    assert ["MAN / NoUseless", "EGR vs vanilla", "Shift", "4", f"{w.statistic:.1f}", tables.format_p(w.pvalue)] in rows
     # Suite 2: NAV SR per segment (0, 25, 50)% -> 25.00 ± 14.43; pooled 3/12 with its Wilson interval; no EC; the
     # closest approach; no final distance (these records predate it)
     lo, hi = stats.wilson_interval(3, 12)
@@ -276,7 +283,7 @@ def test_report_renders_the_expected_tables(tmp_path):
     assert row["MAN / Clean", "vanilla"][6] == row["MAN / Clean", "egr"][6] == "75.00 ± 0.00 [75.0, 75.0]"  # a tie
     f = stats.fisher_exact(8, 16, 2, 16)
     assert ["MAN / Clean", "EGR vs vanilla", "8/16", "2/16", f"{f.odds_ratio:.2f}", tables.format_p(f.pvalue)] in rows
-    assert md.count("EGR vs vanilla") == 1 + 5 + 2  # Suite 1; Suite 2 Wilcoxon SR/Dist (NAV), SR/EC/Dist (MAN); Fisher
+    assert md.count("EGR vs vanilla") == 2 + 5 + 2  # Suite 1 Delta, Shift; Suite 2 Wilcoxon SR/Dist, SR/EC/Dist; Fisher
     tex = paths["tex"].read_text()
     assert tex.count(r"\begin{table}") == 5 and r"\textbf{+4.00 $\pm$" in tex
     for kind in ("NAV", "MAN"):
@@ -320,6 +327,24 @@ def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path
     # all 4 segments rise, but 4 pairs cannot reach p < 0.05 one-sided (the smallest p is 1/16): not claimed
     assert "**does not hold** (0 of 1 cells). MAN/NoUseless: Suite 1 +60.0% (p = 0.062), Suite 2 not run." in md
     assert "2. *EGR raises corrupted-input success" in md and "**not measurable**. no EGR records" in md
+
+
+def test_study_claim_2_gives_each_test_its_mde_and_over_seeds_its_bootstrap_interval(tmp_path):
+    from egr_ms.eval.study import study_markdown
+
+    wins = {"vanilla": [0, 1, 0, 1, 0, 0], "egr": [2, 2, 1, 2, 2, 1]}  # successes of 2 trials per segment and seed
+    for m, won in wins.items():
+        recs = [dict(suite=2, ckpt_id=f"{m}{k}", ckpt=f"{m}{k}.pt", method=m, train_seed=k, segment=f"man{i}",
+                     kind="MAN", regime="NoUseless", trial=t, success=t < won[i], ec=True, dist=0.1)
+                for k in (0, 1) for i in range(6) for t in range(2)]
+        (tmp_path / m).mkdir()
+        (tmp_path / m / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    md = study_markdown([tmp_path / "vanilla", tmp_path / "egr"])
+    claim = next(line for line in md.splitlines() if line.startswith("2. "))
+    d = (np.array(wins["egr"]) - np.array(wins["vanilla"])) * 50.0  # per-segment SR difference, points
+    mde = stats.minimal_detectable_effect(d)
+    assert f"MAN/NoUseless vs vanilla: {d.mean():+.1f} points, p = 0.016, MDE {mde:.1f}; over seeds 2 / 2: " in claim
+    assert "P(improvement) " in claim and stats.EXACT_WILCOXON in claim
 
 
 def test_report_gives_man_approach_and_in_contact_segments_their_own_rows(tmp_path):

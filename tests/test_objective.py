@@ -238,6 +238,23 @@ def test_gate_off_runs_no_corrupted_pass():
     assert m["corrupted_passes"] == 0 and m["L_inv"] == m["L_suff"] == 0.0 and loss.item() == m["L_flow"]
 
 
+def test_contact_gate_opens_the_regularisers_where_the_pad_touches_a_task_object():
+    pol = policy()
+    batch = egr_batch()
+    batch["gate"] = torch.zeros(6, dtype=torch.bool)
+    batch["pad_on_task"] = torch.tensor([True, False, True, False, False, False])
+    cfg = EGRConfig(gate="contact")
+    _, m = training_loss(pol, batch, "egr", cfg, torch.Generator().manual_seed(0))
+    assert m["gate_frac"] == pytest.approx(2 / 6) and m["corrupted_passes"] == 1 and m["L_inv"] > 0
+    _, m = training_loss(pol, batch, "egr", EGRConfig(), torch.Generator().manual_seed(0))  # the paper's gate
+    assert m["gate_frac"] == 0 and m["corrupted_passes"] == 0
+    del batch["pad_on_task"]
+    with pytest.raises(ValueError, match="needs the batch's pad_on_task"):
+        training_loss(pol, batch, "egr", cfg, torch.Generator().manual_seed(0))
+    with pytest.raises(ValueError, match="unknown gate 'touch'"):
+        EGRConfig(gate="touch")
+
+
 def test_detach_clean_changes_gradient_not_value():
     pol = policy()
     batch = egr_batch()

@@ -191,8 +191,10 @@ def test_every_registered_method_resolves_and_its_flags_train_it_under_its_name(
     from egr_ms.profiles import STUDY_METHODS
     from egr_ms.train.__main__ import parse_config
 
-    assert list(STUDY_METHODS) == ["vanilla", "moddrop", "egr", "augment", "egr_uniform"]  # the study's runs
-    assert methods.method_order(STUDY_METHODS) == ["vanilla", "moddrop", "augment", "egr_uniform", "egr"]
+    assert list(STUDY_METHODS) == ["vanilla", "moddrop", "egr", "augment", "egr_uniform", "egr_contact"]  # the runs
+    assert methods.method_order(STUDY_METHODS) == ["vanilla", "moddrop", "augment", "egr_uniform", "egr_contact",
+                                                   "egr"]
+    assert methods.step_cost("egr_contact") == methods.step_cost("egr") > methods.step_cost("vanilla") == 1.0
     for name, flags in STUDY_METHODS.items():
         m = methods.get_method(name)
         assert callable(methods.get_method(m.trains or name).resolve_loss())

@@ -127,4 +127,20 @@ def test_distractors_beside_a_touch_feature_are_refused_with_the_reason(env):
     u.segment[:] = [k for k, s in enumerate(u.SEGMENTS) if s.name != "approach"][-1]  # the slide
     with pytest.raises(ValueError, match="no collision mesh; use where='camera'"):
         u.place_distractors("surface", seed=0)
-    u.place_distractors("camera", camera="head", seed=0)  # the placement the benchmark's RealDistractor uses
+    u.place_distractors("beside", camera="right_wrist", seed=0)  # the placement the benchmark's RealDistractor uses
+    # beside the slide: RodCode's right wrist sees the table beside the rod; BoardCrack's sees nothing but its board,
+    # so the actors go into the head's view there (on the board they stopped the expert's slide)
+    from egr_ms.demos.benchmark import load_benchmark
+    from egr_ms.envs import restore
+
+    restore(u, next(sg for sg in load_benchmark() if sg.task == u.spec.id and sg.kind == "touch"))  # a slide's start
+    u.place_distractors("beside", camera="right_wrist", seed=0)
+    ids = {int(a.per_scene_id[0]) for a in u.distractors.actors[:2]}
+    obs = u.get_obs()
+    seen = {c: set(np.unique(obs["sensor_data"][c]["segmentation"].numpy()).tolist()) for c in ("head", "right_wrist")}
+    task_ids = torch.cat([u._current(u._focal_ids), u._current(u._inter_ids)], -1)
+    _, avoided = u._camera_surface_points("right_wrist", torch.tensor([0.1, 0.9]), exclude=task_ids)
+    if u.spec.id == "EGR-RodCode-v0":
+        assert bool(avoided[0]) and seen["right_wrist"] & ids
+    else:
+        assert not bool(avoided[0]) and seen["head"] & ids and not seen["right_wrist"] & ids

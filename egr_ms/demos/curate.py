@@ -43,11 +43,13 @@ from egr_ms.fileio import atomic_path, write_json
 HEAD = sensors.names(role="head")
 WRISTS = sensors.names(role="wrist")
 PADS = sensors.names(role="tactile")
-REGIMES = ("Clean", "NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
+REGIMES = ("Clean", "NoUseless", "UsefulOnly", "SingleUseful", "OneUseless", "RealDistractor")
 KIND_REGIMES = {  # which regimes apply to which kind of segment (paper Sec. 4.2; touch: the tactile platform's)
     "NAV": ("Clean", "SingleUseful"),
     "MAN": ("Clean", "NoUseless", "UsefulOnly"),
-    "touch": ("Clean", "SingleUseful", "RealDistractor"),
+    # OneUseless (ours, not the paper's): SingleUseful erases all three cameras on a slide, a shift no method trains
+    # on; erasing one useless camera is the milder shift, and the one EGR's invariance term trains for
+    "touch": ("Clean", "OneUseless", "SingleUseful", "RealDistractor"),
 }
 
 
@@ -112,13 +114,28 @@ def touch_filter2(useless: np.ndarray) -> bool:
     return all(bool(useless[layout.SENSORS.index(c)]) for c in layout.CAMERAS)
 
 
-def regime_sensors(kind: str, useless: np.ndarray, mean_evidence: np.ndarray) -> dict[str, list[str]]:
+def active_wrist(arm: str | None) -> str:
+    """The wrist camera on the hand of ``arm`` ("left" or "right"), from the sensor registry's mounts.
+
+    >>> active_wrist("right")
+    'right_wrist'
+    """
+    found = [m for m in WRISTS if sensors.get(m).mount == f"{arm}_hand"]
+    if len(found) != 1:
+        raise ValueError(f"no single wrist camera on the {arm!r} hand (wrist cameras: {', '.join(WRISTS)})")
+    return found[0]
+
+
+def regime_sensors(kind: str, useless: np.ndarray, mean_evidence: np.ndarray, arm: str | None = None
+                   ) -> dict[str, list[str]]:
     """The sensors each applicable regime corrupts on a segment of ``kind`` (NAV, MAN, touch).
 
     NoUseless: the useless sensors. UsefulOnly: every sensor but one useful one, the one with the highest mean
     evidence on the segment (the paper keeps "the single useful one"; with two useful sensors we keep the more
     informative). SingleUseful: every sensor but the only useful one (the head for NAV, the pad for touch).
-    RealDistractor corrupts nothing synthetically (distractor actors are placed in the scene instead).
+    OneUseless (touch): the active ``arm``'s wrist camera, the useless view nearest the contact (it sees the board
+    or rod the pad slides on). RealDistractor corrupts nothing synthetically (distractor actors are placed in the
+    scene instead).
 
     >>> u = np.array([False, True, False, True]); e = np.array([0.1, 0.0, 1.0, 0.0])
     >>> regime_sensors("MAN", u, e)
@@ -135,6 +152,8 @@ def regime_sensors(kind: str, useless: np.ndarray, mean_evidence: np.ndarray) ->
             out[regime] = [s for s in sensors if s not in useful]
         elif regime in ("UsefulOnly", "SingleUseful"):
             out[regime] = [s for s in sensors if s != keep]
+        elif regime == "OneUseless":
+            out[regime] = [active_wrist(arm)]
         else:
             out[regime] = []
     return out
@@ -218,7 +237,7 @@ def build(data: Path, out: Path) -> dict:
             for s in meta["segments"]:
                 kind = segment_kind(task, s["skill"])
                 frames = slice(s["start"], s["end"])
-                on_task = np.isin(contact_id[frames], s["focal_ids"] + s["interaction_ids"])
+                on_task = tj.pad_on_task(contact_id[frames], s)
                 passed, useless = classify(kind, E[frames], G[frames], on_task)
                 passed_rows.append((kind, passed))
                 if not is_kept(kind, passed):
@@ -233,7 +252,7 @@ def build(data: Path, out: Path) -> dict:
                     useful=[m for m, u in zip(layout.SENSORS, useless, strict=True) if not u],
                     useless=[m for m, u in zip(layout.SENSORS, useless, strict=True) if u],
                     mean_evidence={m: round(float(e), 4) for m, e in zip(layout.SENSORS, mean_e, strict=True)},
-                    regimes=regime_sensors(kind, useless, mean_e), phase=segment_phase(kind, s))
+                    regimes=regime_sensors(kind, useless, mean_e, s["arm"]), phase=segment_phase(kind, s))
                 segments.append(seg)
                 states[seg.id] = (tj.read_tree(g["env_states"], s["start"]),
                                   actions[s["start"]: min(len(actions), s["end"] + bm.CHUNK_MAX - 1)])

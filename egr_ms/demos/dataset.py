@@ -6,7 +6,8 @@ A sample at frame t of an episode (LeRobot's conventions for chunks):
 - ``state`` (S,) float32: ``state_vector`` of the proprio at t;
 - ``actions`` (horizon, 12): the chunk t .. t+horizon-1; past the episode's end it repeats the last action and
   ``action_mask`` (horizon,) is False there (the loss ignores those steps);
-- ``evidence`` (M,) and ``gate`` (): E_t and G_t of the frame; ``skill``: 0 NAV, 1 MAN (``SKILL_INDEX``);
+- ``evidence`` (M,) and ``gate`` (): E_t and G_t of the frame; ``pad_on_task`` (): the pad touches a task object of
+  the frame's segment (EGR's contact gate ablation); ``skill``: 0 NAV, 1 MAN (``SKILL_INDEX``);
 - ``segment`` (index in the task), ``instruction``, ``task``, ``seed``, ``frame``.
 
 The small per-frame arrays (actions, proprio, evidence, segment index) are read once when the dataset is built.
@@ -68,6 +69,7 @@ class Episode:
     evidence: np.ndarray  # (T+1, M)
     gate: np.ndarray  # (T+1,)
     segment: np.ndarray  # (T+1,)
+    pad_on_task: np.ndarray  # (T+1,) bool: the pad touches a task object of its segment (trajectory.pad_on_task)
 
     @property
     def steps(self) -> int:
@@ -124,9 +126,13 @@ def load_episode(task: str, seed: int, json_path: Path) -> Episode:
     ep = read_episode_meta(task, seed, json_path)
     with tj.reading(json_path.with_suffix(".h5"), seed) as g:
         agent = tj.read_tree(g["obs/agent"])
+        segment, contact_id = g["segment"][:], g["obs/extra/tactile_contact_id"][:]
+        on_task = np.zeros(len(segment), dtype=bool)
+        for k, s in enumerate(ep["segments"]):
+            on_task[segment == k] = tj.pad_on_task(contact_id[segment == k], s)
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
                        segments=ep["segments"], actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(),
-                       evidence=g["evidence"][:], gate=g["gate"][:], segment=g["segment"][:])
+                       evidence=g["evidence"][:], gate=g["gate"][:], segment=segment, pad_on_task=on_task)
 
 
 def load_actions(task: str, seed: int, json_path: Path) -> EpisodeActions:
@@ -199,7 +205,8 @@ class DemoDataset(torch.utils.data.Dataset):
                     state=torch.from_numpy(ep.state[t]), actions=torch.from_numpy(ep.actions[idx]),
                     action_mask=torch.from_numpy(np.arange(t, t + self.horizon) < ep.steps),
                     evidence=torch.from_numpy(ep.evidence[t, [layout.SENSORS.index(s) for s in self.sensors]]),
-                    gate=torch.tensor(bool(ep.gate[t])), skill=SKILL_INDEX[ep.segments[seg]["skill"]],
+                    gate=torch.tensor(bool(ep.gate[t])), pad_on_task=torch.tensor(bool(ep.pad_on_task[t])),
+                    skill=SKILL_INDEX[ep.segments[seg]["skill"]],
                     segment=seg, instruction=ep.instruction, task=ep.task, seed=ep.seed, frame=t)
 
     def segment_types(self) -> np.ndarray:

@@ -118,6 +118,12 @@ def read_meta(json_path: str | os.PathLike) -> dict:
     return meta
 
 
+def pad_on_task(contact_id: np.ndarray, segment: dict) -> np.ndarray:
+    """(T,) bool: the pad's contact (``obs/extra/tactile_contact_id``, -1 for none) is one of ``segment``'s task
+    objects, its focal or interaction actors (curation's touch filter T1, and EGR's contact gate ablation)."""
+    return np.isin(contact_id, list(segment["focal_ids"]) + list(segment["interaction_ids"]))
+
+
 def open_h5(h5_path: str | os.PathLike, seed: int) -> h5py.Group:
     """Open an episode's ``traj_<seed>`` group read-only, with a clear error for a corrupt or foreign file."""
     try:

@@ -28,7 +28,7 @@ from mani_skill.sensors.camera import CameraConfig
 from mani_skill.utils import common, sapien_utils
 
 from egr_ms import evidence as ev
-from egr_ms import layout
+from egr_ms import layout, sensors
 from egr_ms.envs import room
 from egr_ms.envs.base_env import BimanualEnv, as_batch
 from egr_ms.envs.distractors import Distractors, scatter_offsets
@@ -332,36 +332,52 @@ class SegmentedTask(BimanualEnv):
         return actor.pose.p - self.active_tcp()
 
     # ------------------------------------------------------------------ distractors
-    PLACEMENTS = ("camera", "surface")
+    PLACEMENTS = ("camera", "beside", "surface")
 
     def place_distractors(self, where: str, camera: str | None = None, count: int = 2, seed: int = 0,
                           env_idx: torch.Tensor | None = None) -> None:
         """Put ``count`` OOD distractors into the scene (RealDistractor), after a reset or snapshot restore.
 
         ``where="camera"``: on the surface a camera looks at (from its own position picture, so the objects
-        rest in its view whatever it sees: floor, table, shelf); ``where="surface"``: on the support of the
-        current segment's focal object, 10-16 cm from it. Call ``get_obs()`` afterwards for the new view.
+        rest in its view whatever it sees: floor, table, shelf), across the middle of its picture.
+        ``where="beside"``: in the camera's view too, toward its picture's sides and off the current segment's
+        task objects, so that they stand beside what the arm works on (RodCode's rod, in the right wrist's
+        view) instead of on it. Where the camera sees nothing but task objects (BoardCrack's right wrist, close
+        over its board), actors in its view would be in the pad's way: they stopped the scripted expert's slide
+        (``scripts/touch_distractor_control.py``), so there they go where the head camera looks instead.
+        ``where="surface"``: on the support of the current segment's focal object, 10-16 cm from it.
+        Call ``get_obs()`` afterwards for the new view.
         """
         if where not in self.PLACEMENTS:
             raise ValueError(f"unknown distractor placement {where!r}; choose from {', '.join(self.PLACEMENTS)}")
         if not 1 <= count <= len(self.distractors):
             raise ValueError(f"count must be in 1..{len(self.distractors)}, got {count}")
+        if where != "surface" and camera not in layout.CAMERAS:
+            raise ValueError(f"unknown camera {camera!r}; choose from {', '.join(layout.CAMERAS)}")
         idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx.to(self.device)
         rngs = [np.random.RandomState(seed * 1000 + i) for i in idx.tolist()]
         self.distractors.park(idx)
+        middle = torch.linspace(0.3, 0.7, count) if count > 1 else torch.tensor([0.5])
         if where == "camera":
-            if camera not in layout.CAMERAS:
-                raise ValueError(f"unknown camera {camera!r}; choose from {', '.join(layout.CAMERAS)}")
-            points = self._camera_surface_points(camera, count)[idx]  # (b, count, 3)
+            points = self._camera_surface_points(camera, middle)[0][idx]
+        elif where == "beside":
+            task_ids = torch.cat([self._current(self._focal_ids), self._current(self._inter_ids)], -1)
+            sides = torch.linspace(0.1, 0.9, count) if count > 1 else torch.tensor([0.1])
+            points, off_task = self._camera_surface_points(camera, sides, exclude=task_ids)
+            head = self._camera_surface_points(sensors.names(role="head")[0], middle)[0]
+            points = torch.where(off_task[:, None, None], points, head)[idx]
         else:
             points = self._surface_points_near_focal(idx, rngs, count)
         for k in range(count):
             yaw = torch.tensor([r.uniform(-np.pi, np.pi) for r in rngs], dtype=torch.float32, device=self.device)
             self.distractors.put(k, points[:, k], yaw)
 
-    def _camera_surface_points(self, camera: str, count: int) -> torch.Tensor:
-        """(B, count, 3) world points of the scene (not the robot) that the camera sees in the middle band of
-        its picture, spread left to right."""
+    def _camera_surface_points(self, camera: str, columns: torch.Tensor,
+                               exclude: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """World points of the scene (not the robot) that the camera sees in the middle band of its picture: for
+        each column (a fraction of the width), the usable pixel nearest to it at 65% of the height. Returns the
+        points (B, len(columns), 3) and (B,) bool: True where they avoid the (B, K) ``exclude`` ids (where the
+        band shows nothing else, they lie on them)."""
         cam = self.scene.sensors[camera]
         self.scene.update_render(update_sensors=True, update_human_render_cameras=False)
         cam.capture()
@@ -373,10 +389,14 @@ class SegmentedTask(BimanualEnv):
         rows = torch.arange(h, device=self.device)
         band = (rows >= int(0.35 * h)) & (rows <= int(0.9 * h))
         ok = (seg > 0) & ~torch.isin(seg, own) & band[None, :, None]  # (B, H, W)
+        avoided = torch.ones(b, dtype=torch.bool, device=self.device)
+        if exclude is not None:
+            off = ok & ~(seg[..., None] == exclude.to(self.device)[:, None, None, :]).any(-1)
+            avoided = off.flatten(1).any(-1)
+            ok = torch.where(avoided[:, None, None], off, ok)
         yy, xx = torch.meshgrid(rows.float(), torch.arange(w, device=self.device).float(), indexing="ij")
-        targets = torch.linspace(0.3, 0.7, count) if count > 1 else torch.tensor([0.5])
         picks = []
-        for t in targets.tolist():  # nearest usable pixel to each target point (row 0.65 h, column t w)
+        for t in columns.tolist():  # nearest usable pixel to each target point (row 0.65 h, column t w)
             d = (yy - 0.65 * h) ** 2 + (xx - t * (w - 1)) ** 2
             d = torch.where(ok, d[None], torch.full_like(d[None], float("inf")))
             picks.append(d.reshape(b, -1).argmin(-1))
@@ -384,7 +404,7 @@ class SegmentedTask(BimanualEnv):
         pix = torch.stack([flat[torch.arange(b), p] for p in picks], 1)  # (B, count, 3)
         gl2world = cam.get_params()["cam2world_gl"].to(self.device)  # (B, 4, 4)
         hom = torch.cat([pix, torch.ones_like(pix[..., :1])], -1)
-        return (gl2world[:, None] @ hom[..., None])[..., :3, 0]
+        return (gl2world[:, None] @ hom[..., None])[..., :3, 0], avoided
 
     def _surface_points_near_focal(self, idx: torch.Tensor, rngs, count: int) -> torch.Tensor:
         k = int(self.segment[idx[0]].clamp(max=len(self.SEGMENTS) - 1))

@@ -2,15 +2,15 @@
 
 Usage:
     python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
-        [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|RealDistractor|all] [--trials 20] \\
-        [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
+        [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|OneUseless|RealDistractor|all] \\
+        [--trials 20] [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
         [--benchmark DIR] [--train-data DIR] [--operator erase|blur|color|module:function] [--record] \\
         [--out runs/quick/eval]
     python -m egr_ms.eval --regime UsefulOnly   # every runs/quick/train/<method>/policy.pt -> runs/quick/eval
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
 ``--regime all`` evaluates each segment on its own regimes (NAV: Clean, SingleUseful; MAN: Clean, NoUseless,
-UsefulOnly; touch: Clean, SingleUseful, RealDistractor). ``--segments K`` keeps K segments of each kind, one
+UsefulOnly; touch: Clean, OneUseless, SingleUseful, RealDistractor). ``--segments K`` keeps K segments of each kind, one
 per task in turn (a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what
 is there, so an interrupted evaluation resumes. Suite 1's constant baseline (``mse_const``) is the mean training
 chunk per segment type, from ``--train-data`` (default: the folder each checkpoint was trained on, when it is still

@@ -4,17 +4,18 @@ Pure torch, no simulator. The curated benchmark fixes, per segment, the sensors 
 (``BenchmarkSegment.regimes``, written by ``demos.curate.regime_sensors``); evaluation only reads them:
 
 - ``Clean``: nothing; ``NoUseless``: the segment's useless sensors; ``UsefulOnly``: all but its most informative
-  useful sensor; ``SingleUseful``: all but the only useful one (head for NAV, the pad for touch);
+  useful sensor; ``SingleUseful``: all but the only useful one (head for NAV, the pad for touch); ``OneUseless``
+  (touch, ours): the active arm's wrist camera only;
 - ``RealDistractor``: nothing synthetic; out-of-distribution actors are placed in the scene at every trial's reset
-  (``DISTRACTORS``: two objects on the surface the head camera looks at, so that for the touch tasks, where the
-  cameras carry no evidence, they sit in the view the policy could be distracted by and off the board the pad
-  slides on).
+  (``DISTRACTORS``: two objects in the right wrist camera's view beside the board or rod the pad slides on, so
+  that for the touch tasks, where the cameras carry no evidence, they sit in the view the policy could be
+  distracted by and out of the pad's way).
 
 Which regimes apply to which kind of segment: NAV Clean + SingleUseful; MAN Clean + NoUseless + UsefulOnly; touch
-Clean + SingleUseful + RealDistractor (``KIND_REGIMES``). A corrupted sensor is blacked out by the evaluation
-operator (appendix Table 3, ``corruption.evaluation_erasure``; or another, ``corruption.get_operator``) with its
-own draw per sensor and per frame; its image_mask stays True (the policy still attends to the corrupted view, as in
-the paper).
+Clean + OneUseless + SingleUseful + RealDistractor (``KIND_REGIMES``). A corrupted sensor is blacked out by the
+evaluation operator (appendix Table 3, ``corruption.evaluation_erasure``; or another, ``corruption.get_operator``)
+with its own draw per sensor and per frame; its image_mask stays True (the policy still attends to the corrupted
+view, as in the paper).
 
 >>> seg = type("Seg", (), dict(id="s", kind="MAN", regimes={"Clean": [], "NoUseless": ["left_wrist", "tactile"]}))
 >>> regime_mask(seg, "NoUseless").tolist()  # over layout.SENSORS: head, left_wrist, right_wrist, tactile
@@ -23,7 +24,7 @@ the paper).
 Traceback (most recent call last):
 ...
 ValueError: unknown regime 'UsefullOnly' (did you mean 'UsefulOnly'?); choose from Clean, NoUseless, UsefulOnly, \
-SingleUseful, RealDistractor, all
+SingleUseful, OneUseless, RealDistractor, all
 """
 
 from __future__ import annotations
@@ -34,22 +35,28 @@ from dataclasses import dataclass
 
 import torch
 
-from egr_ms import layout, sensors
+from egr_ms import layout
 from egr_ms.choices import check_choice
 from egr_ms.corruption import Operator, corrupt_sensors, get_operator, start_sequence
 from egr_ms.demos.curate import KIND_REGIMES, REGIMES
 
 ALL = "all"
-SYNTHETIC = ("NoUseless", "UsefulOnly", "SingleUseful")  # regimes that corrupt images with the operator
+SYNTHETIC = ("NoUseless", "UsefulOnly", "SingleUseful", "OneUseless")  # regimes that corrupt images with the operator
 
 
 @dataclass(frozen=True)
 class DistractorConfig:
     """RealDistractor placement (``SegmentedTask.place_distractors``), redrawn for every trial."""
 
-    where: str = "camera"  # "camera": on the surface a camera sees; "surface": next to the focal object
-    # the camera whose view receives them: the head (the only camera every task points at its scene)
-    camera: str = sensors.names(role="head")[0]
+    # "beside": in a camera's view, off the task objects ("camera": across its picture's middle; "surface": next
+    # to the focal object). Why beside: placed across the right wrist's view, the actors land on the board or rod
+    # and stop the scripted expert's slide in 20 of 20 trials; beside, the expert succeeds in 20 of 20, so what
+    # they change in a policy's outcome is distraction, not blocking (results/diagnosis, touch distractors)
+    where: str = "beside"
+    # the camera whose view receives them: the wrist camera of the touch slides' arm (both slide with the right
+    # pad), the view a slide's policy could be distracted in. The head camera (the benchmark's placement before)
+    # takes them where the wrist sees nothing but the task object (BoardCrack, ``place_distractors``)
+    camera: str = "right_wrist"
     count: int = 2  # of the 3 distractor actors (capsule, ring, cross)
 
 

@@ -79,11 +79,14 @@ def _dedupe(records: list[dict], key: tuple[str, ...]) -> list[dict]:
 
 
 def _best(values: dict[str, float], lower: bool) -> set[str]:
-    """The methods at the best value (the paper bolds the best per column); none when all tie or only one method.
+    """The methods at the best value (the paper bolds the best per column); none when all tie, only one method or
+    none has a value.
 
     >>> sorted(_best({"a": 1.0, "b": 3.0, "c": 3.0}, lower=False)), _best({"a": 2.0, "b": 2.0}, lower=True)
     (['b', 'c'], set())
     """
+    if not values:
+        return set()
     target = (min if lower else max)(values.values())
     best = {m for m, v in values.items() if v == target}
     return best if len(best) < len(values) else set()
@@ -120,7 +123,7 @@ def by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str],
 
 
 # ---------------------------------------------------------------------------------------------------- Suite 1
-S1_HEADER = ["Panel", "Method", "n", "Full MSE", "Corrupt MSE", "Ratio %"]
+S1_HEADER = ["Panel", "Method", "n", "Full MSE", "Corrupt MSE", "Ratio %", "Shift"]
 
 
 def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
@@ -133,21 +136,33 @@ def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
             continue
         full = {m: np.array([cell[m][s][0]["mse_full"] for s in segs[m]]) for m in methods}
         corrupt = {m: np.array([cell[m][s][0]["mse_corrupt"] for s in segs[m]]) for m in methods}
+        # prediction shift (records before it was recorded: nan, shown n/a): corrupted against clean prediction
+        # under the same noise, a sensitivity that does not need an accurate policy
+        shift = {m: np.array([cell[m][s][0].get("pred_shift", np.nan) for s in segs[m]], dtype=float)
+                 for m in methods}
         cells = {m: stats.suite1_cell(full[m], corrupt[m]) for m in methods}
         best = _best({m: cells[m].ratio for m in methods}, lower=True)
+        least_shift = _best({m: float(shift[m].mean()) for m in methods if np.isfinite(shift[m]).all()}, lower=True)
         for m in methods:
             c = cells[m]
             ratio = tables.format_cell(c.ratio, c.ratio_se, (c.ratio_low, c.ratio_high), signed=True)
+            sh = tables.format_mse(*stats.mean_se(shift[m])) if np.isfinite(shift[m]).all() else "n/a"
             rows.append({"Panel": f"{kind} / {regime}", "Method": m, "n": c.n,
                          "Full MSE": tables.format_mse(c.full_mean, c.full_se),
                          "Corrupt MSE": tables.format_mse(c.corrupt_mean, c.corrupt_se),
-                         "Ratio %": tables.bold(ratio) if m in best else ratio})
+                         "Ratio %": tables.bold(ratio) if m in best else ratio,
+                         "Shift": tables.bold(sh) if m in least_shift else sh})
         if EGR in methods:
             for b in methods:
-                if b != EGR:
-                    w = stats.wilcoxon_one_sided(corrupt[EGR] - full[EGR], corrupt[b] - full[b], "delta")
-                    sig.append({"Panel": f"{kind} / {regime}", "Comparison": f"EGR vs {b}", "n": w.n,
-                                "W": f"{w.statistic:.1f}", "p": tables.format_p(w.pvalue)})
+                if b == EGR:
+                    continue
+                w = stats.wilcoxon_one_sided(corrupt[EGR] - full[EGR], corrupt[b] - full[b], "delta")
+                sig.append({"Panel": f"{kind} / {regime}", "Comparison": f"EGR vs {b}", "Metric": "Delta", "n": w.n,
+                            "W": f"{w.statistic:.1f}", "p": tables.format_p(w.pvalue)})
+                if np.isfinite(shift[EGR]).all() and np.isfinite(shift[b]).all():
+                    w = stats.wilcoxon_one_sided(shift[EGR], shift[b], "less")
+                    sig.append({"Panel": f"{kind} / {regime}", "Comparison": f"EGR vs {b}", "Metric": "Shift",
+                                "n": w.n, "W": f"{w.statistic:.1f}", "p": tables.format_p(w.pvalue)})
     return rows, sig
 
 
@@ -329,10 +344,12 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
     sections = []
     if s1:
         r1, sig1 = suite1_rows(s1)
-        sections += [("Suite 1: action deviation under corruption (MSE on the relevant dims; Ratio lower is better)",
-                      S1_HEADER, r1, "tab:suite1"),
-                     (f"Suite 1: one-sided paired Wilcoxon, EGR Delta < baseline Delta; p {stats.EXACT_WILCOXON}",
-                      ["Panel", "Comparison", "n", "W", "p"], sig1, "tab:sig-suite1")]
+        sections += [("Suite 1: action deviation under corruption (MSE on the relevant dims; Ratio lower is better; "
+                      "Shift: mean squared distance between the corrupted and the clean prediction under the same "
+                      "noise, lower is less sensitive)", S1_HEADER, r1, "tab:suite1"),
+                     ("Suite 1: one-sided paired Wilcoxon over segments, EGR below the baseline (Delta = corrupt - "
+                      f"full MSE, or Shift); p {stats.EXACT_WILCOXON}",
+                      ["Panel", "Comparison", "Metric", "n", "W", "p"], sig1, "tab:sig-suite1")]
         const_rows = suite1_const_rows(s1)
         if const_rows:
             sections.append(("Suite 1 Clean against the constant baseline (the mean training chunk per task and "

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from egr_ms.eval import stats, tables
-from egr_ms.eval.report import by_segment, load_records, method_order, segment_values
+from egr_ms.eval.report import by_segment, load_records, method_order, seed_rows, segment_values
 from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
 
 # paper Table 1 (Suite 1 Ratio %) and Table 2 (Suite 2 SR %), per (kind, regime) and method
@@ -34,9 +34,10 @@ PAPER_SUITE2 = {("NAV", "Clean"): {"vanilla": 42.27, "moddrop": 40.00, "egr": 40
                 ("MAN", "NoUseless"): {"vanilla": 9.44, "moddrop": 6.81, "egr": 16.53},
                 ("MAN", "UsefulOnly"): {"vanilla": 2.78, "moddrop": 2.78, "egr": 6.11}}
 PANELS = (("NAV", "Clean"), ("NAV", "SingleUseful"), ("MAN", "Clean"), ("MAN", "NoUseless"), ("MAN", "UsefulOnly"),
-          ("touch", "Clean"), ("touch", "SingleUseful"), ("touch", "RealDistractor"))
-CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "RealDistractor")
-USELESS_CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful")  # only sensors without task evidence corrupted
+          ("touch", "Clean"), ("touch", "OneUseless"), ("touch", "SingleUseful"), ("touch", "RealDistractor"))
+CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "OneUseless", "RealDistractor")
+# only sensors without task evidence corrupted
+USELESS_CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "OneUseless")
 
 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
@@ -137,20 +138,34 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
                f"success (Suite 2 SR below Clean, one-sided paired Wilcoxon over segments, p < 0.05) in "
                f"NoUseless, UsefulOnly and SingleUseful: {_verdict(ok)} ({len(shown)} of {len(cells)} cells). "
                + "; ".join(cell_text(k) for k in cells) + ".")
-    # 2. EGR beats the baselines under corruption
+    # 2. EGR beats the baselines under corruption: the exact Wilcoxon on per-segment SR (each segment's trials of
+    # every seed pooled, i.e. seed-averaged), its minimal detectable effect, and over two or more seeds the
+    # stratified bootstrap's 95% CI and the probability of improvement (report.seed_rows)
+    over_seeds = {(r["Condition"], r["Comparison"]): r for r in seed_rows(s2_records)[1]}
     tests = []
     for (kind, regime), vals in sr.items():
         if regime not in CORRUPTED or PROPOSED not in vals:
             continue
         for b in (m for m in PAPER_METHODS if m != PROPOSED):
-            if b in vals:
+            if b in vals and len(vals[b]) == len(vals[PROPOSED]):
                 w = stats.wilcoxon_one_sided(vals[PROPOSED], vals[b], "sr")
-                tests.append((kind, regime, b, float(vals[PROPOSED].mean() - vals[b].mean()), w.pvalue))
-    ok = all(p < 0.05 for *_, p in tests) if tests else None
+                d = vals[PROPOSED] - vals[b]
+                mde = stats.minimal_detectable_effect(d) if len(d) > 1 else float("nan")
+                seeds = over_seeds.get((f"{kind} / {regime}", f"EGR vs {b}"))
+                tests.append((kind, regime, b, float(d.mean()), w.pvalue, mde, seeds))
+
+    def test_text(kind, regime, b, d, p, mde, seeds) -> str:
+        text = f"{kind}/{regime} vs {b}: {d:+.1f} points, p = {p:.3f}, MDE {mde:.1f}"
+        if seeds:
+            text += (f"; over seeds {seeds['seeds']}: {seeds['SR diff (points) [95% CI]']}, P(improvement) "
+                     f"{seeds['P(improvement) [95% CI]']}")
+        return text
+
+    ok = all(t[4] < 0.05 for t in tests) if tests else None
     out.append(f"2. *EGR raises corrupted-input success over vanilla and ModDrop* (one-sided paired Wilcoxon on "
-               f"per-segment SR, p < 0.05 in every cell): {_verdict(ok)}. "
-               + ("; ".join(f"{k}/{r} vs {b}: {d:+.1f} points, p = {p:.3f}" for k, r, b, d, p in tests)
-                  or "no EGR records") + ".")
+               f"per-segment SR, {stats.EXACT_WILCOXON}, p < 0.05 in every cell; MDE: the smallest mean difference "
+               f"that test detects with 80% power at these segments' spread, in points): {_verdict(ok)}. "
+               + ("; ".join(test_text(*t) for t in tests) or "no EGR records") + ".")
     # 3. Clean not hurt
     clean = [(k, float(v[PROPOSED].mean() - v[BASELINE].mean())) for (k, r), v in sr.items()
              if r == "Clean" and PROPOSED in v and BASELINE in v]

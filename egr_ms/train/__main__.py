@@ -50,6 +50,8 @@ def parse_config(argv: list[str] | None = None):
                         help="import MODULE first, e.g. one that registers a method (egr_ms.methods)")
     parser.add_argument("--gating", choices=["evidence", "uniform"], default=None,
                         help="EGR ablation: 'uniform' weights every sensor equally")
+    parser.add_argument("--gate", choices=["evidence", "contact"], default=None,
+                        help="EGR ablation: 'contact' also opens the global gate while the pad touches a task object")
     parser.add_argument("--estimator", choices=["is", "full"], default=None,
                         help="EGR: importance-sampled (paper) or full sum over sensors")
     parser.add_argument("--grad-through-clean", action="store_true",
@@ -82,10 +84,11 @@ def parse_config(argv: list[str] | None = None):
         parser.error(str(e))
     cfg = profile.train
     method = args.method or methods.BASELINE
-    if method != methods.PROPOSED and (args.gating or args.estimator or args.grad_through_clean):
-        parser.error("--gating, --estimator and --grad-through-clean only apply to --egr")
+    if method != methods.PROPOSED and (args.gating or args.gate or args.estimator or args.grad_through_clean):
+        parser.error("--gating, --gate, --estimator and --grad-through-clean only apply to --egr")
     egr = cfg.egr
-    egr = replace(egr, **{k: v for k, v in dict(gating=args.gating, estimator=args.estimator).items() if v})
+    egr = replace(egr, **{k: v for k, v in dict(gating=args.gating, gate=args.gate, estimator=args.estimator).items()
+                          if v})
     if args.grad_through_clean:
         egr = replace(egr, detach_clean=False)
     overrides = dict(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,

@@ -160,7 +160,7 @@ class Collate:
         return dict(images={m: torch.stack([s["images"][m] for s in samples]) for m in samples[0]["images"]},
                     state=self.state_norm(stack("state")), actions=self.action_norm(stack("actions")),
                     action_mask=stack("action_mask"), evidence=stack("evidence"), gate=stack("gate"),
-                    lang_tokens=ids, lang_mask=mask)
+                    pad_on_task=stack("pad_on_task"), lang_tokens=ids, lang_mask=mask)
 
 
 def data_fingerprint(dataset) -> str:
