@@ -230,8 +230,9 @@ def stage_report(out: Path, profile: Profile) -> Path:
     if probe:
         render(probe, report / "probe")
     every_seed = sorted(d for d in (out / "eval").glob("*") if (d / "done.json").exists())
-    if len(every_seed) > len(results):  # other seeds' shards beside this one: a report over all of them too
+    if len(every_seed) > len(results):  # other shards beside this one: a report and verdicts over all of them too
         render(every_seed, out / "report" / "all_seeds")
+        write_study(every_seed, out / "report" / "all_seeds", ratio)
     return Path(render(results, report)["md"])
 
 
@@ -315,7 +316,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="training seed K of this shard: every run trains with seed K, in train/<method>_seed<K> "
                              "(K = 0: train/<method>); the demos and benchmark are the same for every seed")
     parser.add_argument("--methods", default=None,
-                        help="comma-separated study methods of this run (default: all of them)")
+                        help="comma-separated study methods of this run (default: the profile's; quick: the "
+                             "paper's three)")
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars (for logs): a line as each stage and run starts and ends")
     args = parser.parse_args(argv)
@@ -325,7 +327,7 @@ def main(argv: list[str] | None = None) -> dict:
         profile = get_profile(args.profile)
         if args.train_seed < 0:
             raise ValueError(f"--train-seed must be >= 0, got {args.train_seed}")
-        methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else ()
+        methods = tuple(m.strip() for m in args.methods.split(",")) if args.methods else profile.methods
         profile = replace(profile, train=replace(profile.train, seed=args.train_seed), methods=methods)
         chosen = [check_choice("stage", n.strip(), STAGES) for n in args.stages.split(",")] if args.stages else None
     except ValueError as e:

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from egr_ms.choices import check_choice
-from egr_ms.methods import study_flags
+from egr_ms.methods import PAPER_METHODS, study_flags
 from egr_ms.policy import PolicyConfig
 from egr_ms.train.trainer import TrainConfig
 
@@ -78,23 +78,31 @@ class Profile:
 # parameter policy, a 16-step chunk (half the paper's 32: half the action tokens), batch 32 (paper 288), one
 # loader worker per run so two runs can share the 2 cores. lr 1e-3 for random initial weights: on the quick
 # demos, vanilla at 4,000 steps reached L_flow 0.171 with 1e-3 against 0.207 with 3e-4, and 3/24 clean
-# rollouts against 1/24 (results/README.md, "Choosing the quick profile"). balance 1 (each segment type drawn
-# equally often; the paper and openpi draw frames uniformly): in 2,500 steps a uniform draw gives the MAN approaches
-# 7% of the batches; balanced, vanilla beat the constant chunk on 18 of 38 MAN segments against 5, in-contact MAN
-# success 62.5% against 46.9%, but NAV success 5% against 15% (one seed each; results/diagnosis, section 8)
-CPU_TRAIN = TrainConfig(steps=2_500, batch_size=32, lr=1e-3, warmup_steps=100, num_workers=1, ckpt_every=250,
-                        balance=1.0, policy=PolicyConfig(chunk=16))
+# rollouts against 1/24 (results/README.md, "Choosing the quick profile"). The sizes come from vanilla's learning
+# curves (Clean, every benchmark segment, 2 trials; results/diagnosis, sections 9, 11 and 13), one seed a point:
+# - steps: 5,000 (paper 50k). Success rose with every doubling of the steps (2,500: 34 of 156 trials; 5,000: 59;
+#   10,000: 66), but 10,000 steps of EGR (2.8x vanilla's step) do not fit a 2-hour shard on 2 cores, and touch
+#   fell from 11 to 3 of 20 there;
+# - batch 32: at the same compute, 10,000 steps of batch 16 gave 62 of 156 against 59 (noise), touch 5 against 11;
+# - frames drawn uniformly (balance 0, as the paper and openpi): at 5,000 steps uniform beat balance 1 (each segment
+#   type drawn equally often) 59 to 55 of 156 trials, NAV 15 to 7 of 60 (balance 1 pays only at 2,500 steps);
+# - 20 demos per task (DemoConfig below): 40 gave 55 of 156 against 62 at 10,000 steps of batch 16.
+CPU_TRAIN = TrainConfig(steps=5_000, batch_size=32, lr=1e-3, warmup_steps=100, num_workers=1, ckpt_every=250,
+                        balance=0.0, policy=PolicyConfig(chunk=16))
 
 
 PROFILES: dict[str, Profile] = {
     # the paper's sizes. lr: the paper's 2.5e-5 is for LoRA adapters on a pretrained model; our policy starts
     # from random weights, and at batch 32 1e-3 beat 3e-4 (CPU_TRAIN); not measured at batch 288
     "paper": Profile("paper", train=replace(TrainConfig(), lr=1e-3)),
-    # the README's main job, at most 2 hours on 2 CPU cores: 20 demos per task (~19 k frames, ~3 min),
-    # 2,500 steps for each of the 5 methods (two at a time, ~55 min), then every benchmark segment with each
-    # of its regimes: Suite 1, Suite 2 with 2 trials per (segment, regime) (paper: 20) and the blur probe
+    # the README's main job, one training seed's shard of at most 2 hours on 2 CPU cores: 20 demos per task
+    # (~19 k frames, ~4 min), 5,000 steps of the paper's three methods (two runs at a time, EGR's the longest,
+    # ~55 min), then every benchmark segment with each of its regimes: Suite 1, Suite 2 with 2 trials per
+    # (segment, regime) (paper: 20) and the blur probe. The ablations are a shard of their own
+    # (``--methods augment,egr_uniform,egr_contact``): the five or six runs of one seed do not fit 2 hours
     "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=20), train=CPU_TRAIN,
-                     evaluation=EvalConfig(trials=2, segments_per_kind=None, num_envs=1), parallel_runs=2),
+                     evaluation=EvalConfig(trials=2, segments_per_kind=None, num_envs=1), parallel_runs=2,
+                     methods=PAPER_METHODS),
     # a first look in minutes: a handful of demos, a small candidate pool
     "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1),
                      train=replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0),

@@ -22,6 +22,7 @@ def _episode(rng, steps: int, dart: bool) -> dict:
                             gripper_width=rng.uniform(0, 0.08, (n, 2)).astype(np.float32),
                             left_tcp_pose=rng.normal(size=(n, 7)).astype(np.float32),
                             right_tcp_pose=rng.normal(size=(n, 7)).astype(np.float32)),
+                 extra=dict(tactile_contact=np.zeros(n, bool), tactile_contact_id=np.full(n, -1, np.int64)),
                  sensor_data={s: dict(rgb=rng.integers(0, 256, (n, *SIZES[s], 3), dtype=np.uint8))
                               for s in layout.SENSORS}),
         evidence=rng.uniform(0, 1, (n, len(layout.SENSORS))).astype(np.float32),
@@ -37,8 +38,8 @@ def demos(tmp_path_factory):
     root = tmp_path_factory.mktemp("demos")
     rng = np.random.default_rng(0)
     for seed, steps, dart in ((7, 5, True), (8, 3, False)):
-        segments = [dict(index=0, name="reach", skill="NAV", start=0, end=3),
-                    dict(index=1, name="press", skill="MAN", start=3, end=steps)]
+        segments = [dict(index=0, name="reach", skill="NAV", start=0, end=3, focal_ids=[40], interaction_ids=[]),
+                    dict(index=1, name="press", skill="MAN", start=3, end=steps, focal_ids=[41], interaction_ids=[])]
         tj.write_episode(root / TASK, seed, _episode(rng, steps, dart),
                          dict(instruction=f"press the button {seed}", segments=segments), dict(env_id=TASK))
     return root
@@ -115,3 +116,15 @@ def test_bad_data_and_existing_out_give_clear_errors(demos, tmp_path, capsys):
         export.main(["lerobot", "--data", str(broken), "--out", str(out), "--force", "--quiet"])
     assert "corrupt or unreadable HDF5 file" in capsys.readouterr().err
     assert export.import_lerobot_dataset()(export.REPO_ID, root=out).num_episodes == 2  # the old export is intact
+
+
+def test_an_episode_missing_a_dataset_names_the_file_and_the_dataset(tmp_path):
+    from egr_ms.demos.dataset import find_episodes, load_episode
+
+    arrays = _episode(np.random.default_rng(1), 3, False)
+    del arrays["obs"]["extra"]  # an episode from before the tactile contact ids were recorded
+    segments = [dict(index=0, name="reach", skill="NAV", start=0, end=3, focal_ids=[40], interaction_ids=[])]
+    tj.write_episode(tmp_path / TASK, 9, arrays, dict(instruction="press", segments=segments), dict(env_id=TASK))
+    (found,) = find_episodes(tmp_path)
+    with pytest.raises(tj.TrajectoryError, match=r"traj_9.h5 lacks /traj_9/obs/extra/tactile_contact_id \(schema"):
+        load_episode(*found)

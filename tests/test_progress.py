@@ -121,7 +121,9 @@ def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monke
     calls = []
     monkeypatch.setattr(report, "render", lambda results, out: calls.append((sorted(p.name for p in results),
                                                                              out)) or {"md": out / "report.md"})
-    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
+    studies = []
+    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: studies.append(
+        (sorted(p.name for p in results), out)))
     for run in ("vanilla", "vanilla_seed1"):
         (tmp_path / "eval" / run).mkdir(parents=True)
         (tmp_path / "eval" / run / "done.json").write_text("{}")
@@ -129,6 +131,8 @@ def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monke
     pipeline.stage_report(tmp_path, replace(smoke, train=replace(smoke.train, seed=1), methods=("vanilla",)))
     assert (["vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds") in calls
     assert (["vanilla_seed1"], tmp_path / "report" / "seed1") in calls
+    assert studies == [(["vanilla_seed1"], tmp_path / "report" / "seed1"),
+                       (["vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds")]  # verdicts over all seeds
 
 
 def test_quiet_silences_bars_made_after_tqdm_was_imported(tmp_path, monkeypatch, capsys):

@@ -137,15 +137,37 @@ def open_h5(h5_path: str | os.PathLike, seed: int) -> h5py.Group:
     return f[f"traj_{seed}"]
 
 
+class _NamedGroup:
+    """An episode group whose missing members raise a ``TrajectoryError`` naming the file and the member (h5py's
+    own KeyError names neither); everything else is the h5py group's."""
+
+    def __init__(self, group: h5py.Group, path: str | os.PathLike):
+        self._group, self._path = group, path
+
+    def __getitem__(self, key: str):
+        try:
+            return self._group[key]
+        except KeyError as e:
+            raise TrajectoryError(f"{self._path} lacks {self._group.name}/{key} (schema {SCHEMA_VERSION}); "
+                                  "re-collect it with this version") from e
+
+    def __contains__(self, key: str) -> bool:
+        return key in self._group
+
+    def __getattr__(self, name: str):
+        return getattr(self._group, name)
+
+
 @contextlib.contextmanager
 def reading(h5_path: str | os.PathLike, seed: int) -> Iterator[h5py.Group]:
     """``open_h5`` for the block: a dataset the block asks for and the file lacks is a ``TrajectoryError`` naming
-    the file, and the file is closed afterwards (no handle outlives a read: forked workers open their own)."""
+    the file and the dataset, and the file is closed afterwards (no handle outlives a read: forked workers open
+    their own)."""
     g = open_h5(h5_path, seed)
     try:
-        yield g
-    except KeyError as e:
-        raise TrajectoryError(f"{h5_path} lacks {e} (schema {SCHEMA_VERSION})") from e
+        yield _NamedGroup(g, h5_path)
+    except KeyError as e:  # a lookup inside a subgroup (read_tree's): h5py's message, the file named
+        raise TrajectoryError(f"{h5_path} lacks a dataset: {e} (schema {SCHEMA_VERSION})") from e
     finally:
         g.file.close()
 
