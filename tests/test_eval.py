@@ -322,7 +322,9 @@ def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path
     assert rows["NAV / Clean"][2:] == ["25.0", "75.0", "42.3 / 40.0 / 40.9"]
     # Suite 1 MAN NoUseless: vanilla ratio of means 0.04 / 0.025 - 1 = +60 %
     assert rows["MAN / NoUseless"][2].startswith("+60.0")
-    assert "3. *Clean success is not hurt* (EGR within 5 points of vanilla): **holds**" in md
+    mde = stats.minimal_detectable_effect(np.array([2, 2, 2]) * 25.0)  # NAV: EGR 2 more successes of 4 a segment
+    assert "3. *Clean success is not hurt* (EGR within 5 points of vanilla; MDE: the smallest difference a paired " \
+           f"test would detect here): **holds**. NAV: +50.0 points (MDE {mde:.1f})" in md
     assert "4. *Zero inference overhead*: **holds** (inference time EGR / vanilla = 1.020" in md
     # all 4 segments rise, but 4 pairs cannot reach p < 0.05 one-sided (the smallest p is 1/16): not claimed
     assert "**does not hold** (0 of 1 cells). MAN/NoUseless: Suite 1 +60.0% (p = 0.062), Suite 2 not run." in md

@@ -106,15 +106,22 @@ def _verdict(ok: bool | str | None) -> str:
             None: "**not measurable**"}[ok]
 
 
-def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float] | None:
+def _mde(differences: np.ndarray) -> float:
+    """``stats.minimal_detectable_effect`` of per-segment differences, nan below two segments."""
+    return stats.minimal_detectable_effect(differences) if len(differences) > 1 else float("nan")
+
+
+def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float, float] | None:
     """Vanilla's Suite 2 SR change from Clean to ``regime`` (points, mean over the segments run in both), the
-    segment count and the one-sided paired Wilcoxon p that the regime lowers the per-segment SR; None if unrun."""
+    segment count, the one-sided paired Wilcoxon p that the regime lowers the per-segment SR and that test's
+    minimal detectable effect; None if unrun."""
     per = {reg: by_segment(records, kind, reg)[1].get(BASELINE, {}) for reg in ("Clean", regime)}
     common = sorted(set(per["Clean"]) & set(per[regime]))
     if not common:
         return None
     clean, corrupt = (segment_values({s: per[reg][s] for s in common}, "success") for reg in ("Clean", regime))
-    return float(corrupt.mean() - clean.mean()), len(common), stats.wilcoxon_one_sided(corrupt, clean, "less").pvalue
+    p = stats.wilcoxon_one_sided(corrupt, clean, "less").pvalue
+    return float(corrupt.mean() - clean.mean()), len(common), p, _mde(corrupt - clean)
 
 
 def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[dict]) -> list[str]:
@@ -129,8 +136,8 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
 
     def cell_text(k: tuple[str, str]) -> str:
         a = f"Suite 1 {s1_cells[k][0]:+.1f}% (p = {s1_cells[k][2]:.3f})" if k in s1_cells else "Suite 1 not run"
-        b = (f"Suite 2 SR {s2_cells[k][0]:+.1f} points (p = {s2_cells[k][2]:.3f}, {s2_cells[k][1]} segments)"
-             if k in s2_cells else "Suite 2 not run")
+        b = (f"Suite 2 SR {s2_cells[k][0]:+.1f} points (p = {s2_cells[k][2]:.3f}, MDE {s2_cells[k][3]:.1f}, "
+             f"{s2_cells[k][1]} segments)" if k in s2_cells else "Suite 2 not run")
         return f"{k[0]}/{k[1]}: {a}, {b}"
 
     out.append(f"1. *Vanilla is entangled*: corrupting only sensors the segment does not need raises its action "
@@ -150,7 +157,7 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
             if b in vals and len(vals[b]) == len(vals[PROPOSED]):
                 w = stats.wilcoxon_one_sided(vals[PROPOSED], vals[b], "sr")
                 d = vals[PROPOSED] - vals[b]
-                mde = stats.minimal_detectable_effect(d) if len(d) > 1 else float("nan")
+                mde = _mde(d)
                 seeds = over_seeds.get((f"{kind} / {regime}", f"EGR vs {b}"))
                 tests.append((kind, regime, b, float(d.mean()), w.pvalue, mde, seeds))
 
@@ -167,11 +174,13 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
                f"that test detects with 80% power at these segments' spread, in points): {_verdict(ok)}. "
                + ("; ".join(test_text(*t) for t in tests) or "no EGR records") + ".")
     # 3. Clean not hurt
-    clean = [(k, float(v[PROPOSED].mean() - v[BASELINE].mean())) for (k, r), v in sr.items()
-             if r == "Clean" and PROPOSED in v and BASELINE in v]
-    ok = all(d >= -5.0 for _, d in clean) if clean else None
-    out.append(f"3. *Clean success is not hurt* (EGR within 5 points of vanilla): {_verdict(ok)}. "
-               + ("; ".join(f"{k}: {d:+.1f} points" for k, d in clean) or "no EGR records") + ".")
+    clean = [(k, float(v[PROPOSED].mean() - v[BASELINE].mean()), _mde(v[PROPOSED] - v[BASELINE]))
+             for (k, r), v in sr.items() if r == "Clean" and PROPOSED in v and BASELINE in v
+             and len(v[PROPOSED]) == len(v[BASELINE])]
+    ok = all(d >= -5.0 for _, d, _ in clean) if clean else None
+    out.append(f"3. *Clean success is not hurt* (EGR within 5 points of vanilla; MDE: the smallest difference a "
+               f"paired test would detect here): {_verdict(ok)}. "
+               + ("; ".join(f"{k}: {d:+.1f} points (MDE {m:.1f})" for k, d, m in clean) or "no EGR records") + ".")
     # 4. zero inference overhead
     ok = None if inference_ratio is None else inference_ratio <= 1.1  # within timing noise of the same network
     out.append(f"4. *Zero inference overhead*: {_verdict(ok)}"
