@@ -309,7 +309,8 @@ def test_entanglement_counts_a_significant_suite2_success_drop(tmp_path):
     (tmp_path / "v" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     md = study_markdown([tmp_path / "v"])
     assert ("**holds in part** (1 of 2 cells). MAN/NoUseless: Suite 1 not run, Suite 2 SR -50.0 points "
-            "(p = 0.016, 6 segments); MAN/UsefulOnly: Suite 1 not run, Suite 2 SR +0.0 points (p = 1.000") in md
+            "(p = 0.016, MDE 0.0, 6 segments); MAN/UsefulOnly: Suite 1 not run, Suite 2 SR +0.0 points (p = 1.000"
+            ) in md  # MDE 0: every segment moves by the same 50 points, no spread
 
 
 def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path):
