@@ -150,3 +150,17 @@ def test_quiet_silences_bars_made_after_tqdm_was_imported(tmp_path, monkeypatch,
     monkeypatch.delenv("TQDM_DISABLE")
     follow({"egr": path}, running=lambda: False)
     assert "egr: train egr" in capsys.readouterr().err
+
+
+def test_the_pipeline_starts_the_costliest_runs_first(tmp_path, monkeypatch):
+    """With one run at a time the order is the whole story: EGR and its variants (step_cost 2.8) before the rest,
+    ties in registration order."""
+    import subprocess
+    from dataclasses import replace
+
+    started = []
+    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: started.append(argv[-1]) or
+                        subprocess.CompletedProcess(argv, 0))
+    profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "moddrop", "egr", "egr_contact"))
+    pipeline._run_methods(tmp_path, profile, "train", lambda name: ["-c", "pass", name])
+    assert started == ["egr", "egr_contact", "vanilla", "moddrop"]
