@@ -129,7 +129,8 @@ def load_episode(task: str, seed: int, json_path: Path) -> Episode:
         segment, contact_id = g["segment"][:], g["obs/extra/tactile_contact_id"][:]
         on_task = np.zeros(len(segment), dtype=bool)
         for k, s in enumerate(ep["segments"]):
-            on_task[segment == k] = tj.pad_on_task(contact_id[segment == k], s)
+            frames = segment == k
+            on_task[frames] = tj.pad_on_task(contact_id[frames], s)
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
                        segments=ep["segments"], actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(),
                        evidence=g["evidence"][:], gate=g["gate"][:], segment=segment, pad_on_task=on_task)
