@@ -28,6 +28,10 @@ Stages, in order:
 - ``publish``: copies the run's small files (tables, records, logs of numbers, plots; no demos, checkpoints or
   snapshots) to ``results/<profile>/`` (``--results``), the folder the repository commits, and removes what an
   earlier publish put there that the run no longer has (``published.txt``). It always runs.
+``train``, ``eval`` and ``probe`` work per run; those of them that are due run as one queue of
+``profile.parallel_runs`` processes, each run's evaluation as soon as its own training ends (the cheap trainings'
+evaluations fill the core EGR's longer training leaves free; ``stages.json`` times them together, as
+``train+eval+probe``).
 A stage whose outputs exist is skipped unless ``--force``; outputs are written atomically. Progress: a line as
 each stage starts and ends, and a live tqdm line per stage loop or training / evaluation run (their subprocesses
 report through ``egr_ms.progress``); ``--quiet`` keeps only the start and end lines.
@@ -105,13 +109,24 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
     return out / "funnel.md"
 
 
-def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
-    """Run ``command(run) -> argv`` for every run of the profile (``Profile.runs``: a study method at the training
-    seed), ``profile.parallel_runs`` processes at a time (one thread each), the costliest methods first
-    (``methods.step_cost``), logging to ``out/<stage>/<run>/<stage>.log``; a run whose ``command`` is None is done.
+# a stage's work per run: command(run) -> argv of ``python`` (None: the run is done), and finish(run), called once
+# the run's process has succeeded (say, to write its done.json)
+Command = Callable[[str], "list[str] | None"]
+Finish = Callable[[str], None] | None
 
-    Each run reports its progress bar to ``out/<stage>/<name>/progress.json`` (``egr_ms.progress``), and this
-    process draws one live line per run from them; a line is also printed as each run starts and ends."""
+
+def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Finish]]) -> None:
+    """Run every stage of ``jobs`` (in its order: a run's training before its evaluation) for every run of the
+    profile (``Profile.runs``: a study method at the training seed), ``profile.parallel_runs`` processes at a time
+    (one thread each), logging to ``out/<stage>/<run>/<stage>.log``.
+
+    The queue is first come, first served: every run's first stage, the costliest methods first
+    (``methods.step_cost``), then each run's next stage as soon as its previous one has ended. So with training and
+    evaluation in one call, a core that the cheap trainings leave free evaluates them while EGR still trains,
+    instead of idling until the last training ends. A run whose stage fails runs none of its later stages.
+
+    Each process reports its progress bar to ``out/<stage>/<run>/progress.json`` (``egr_ms.progress``), and this
+    process draws one live line per (stage, run) from them; a line is also printed as each starts and ends."""
     import subprocess
     import sys
     from concurrent.futures import ThreadPoolExecutor
@@ -120,36 +135,52 @@ def _run_methods(out: Path, profile: Profile, stage: str, command) -> None:
 
     from egr_ms.progress import ENV_VAR, follow
 
-    progress_files = {}
+    stages = list(jobs)
+    progress_files: dict[str, Path] = {}
+    futures: list = []
 
-    def run(name: str) -> tuple[str, int]:
-        argv = command(name)
-        if argv is None:
-            return name, 0
-        folder = out / stage / name
-        folder.mkdir(parents=True, exist_ok=True)
-        progress_files[name] = folder / PROGRESS_FILE
-        progress_files[name].unlink(missing_ok=True)
-        tqdm.write(f"{stage} {name}: started (log {folder / f'{stage}.log'})")
-        t0 = time.perf_counter()
-        with open(folder / f"{stage}.log", "a") as log:
-            env = dict(os.environ, OMP_NUM_THREADS="1", **{ENV_VAR: str(progress_files[name])})
-            code = subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT, env=env).returncode
-        tqdm.write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
-                   f"{(time.perf_counter() - t0) / 60:.1f} min")
-        return name, code
+    def run(i: int, name: str) -> tuple[str, str, int]:
+        stage = stages[i]
+        command, finish = jobs[stage]
+        argv, code = command(name), 0
+        if argv is not None:
+            folder = out / stage / name
+            folder.mkdir(parents=True, exist_ok=True)
+            label = name if len(stages) == 1 else f"{stage} {name}"
+            progress_files[label] = folder / PROGRESS_FILE
+            progress_files[label].unlink(missing_ok=True)
+            tqdm.write(f"{stage} {name}: started (log {folder / f'{stage}.log'})")
+            t0 = time.perf_counter()
+            with open(folder / f"{stage}.log", "a") as log:
+                env = dict(os.environ, OMP_NUM_THREADS="1", **{ENV_VAR: str(progress_files[label])})
+                code = subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT,
+                                      env=env).returncode
+            tqdm.write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
+                       f"{(time.perf_counter() - t0) / 60:.1f} min")
+        if code == 0:
+            if finish is not None:
+                finish(name)
+            if i + 1 < len(stages):  # queued before this future ends, so "all done" below cannot come early
+                futures.append(pool.submit(run, i + 1, name))
+        return stage, name, code
 
     longest_first = sorted(profile.runs, key=lambda n: -step_cost(profile.runs[n]))  # stable: ties keep their order
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
-        futures = [pool.submit(run, name) for name in longest_first]
-        follow(progress_files, lambda: not all(f.done() for f in futures))
-        codes = dict(f.result() for f in futures)
-    failed = [n for n, c in codes.items() if c != 0]
-    if failed:
-        raise RuntimeError(f"{stage} failed for {failed}; see {out / stage}/<method>/{stage}.log")
+        futures.extend(pool.submit(run, 0, name) for name in longest_first)
+        follow(progress_files, lambda: not all(f.done() for f in list(futures)))
+        results = [f.result() for f in list(futures)]
+    for stage in stages:
+        failed = [name for s, name, code in results if s == stage and code != 0]
+        if failed:
+            raise RuntimeError(f"{stage} failed for {failed}; see {out / stage}/<method>/{stage}.log")
 
 
-def stage_train(out: Path, profile: Profile) -> Path:
+def _run_methods(out: Path, profile: Profile, stage: str, command: Command, finish: Finish = None) -> None:
+    """One stage of ``_run_stages``: ``command(run)`` for every run of the profile, then ``finish(run)``."""
+    _run_stages(out, profile, {stage: (command, finish)})
+
+
+def _train_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
     """Every run (study method) at the profile's training seed; a run whose ``checkpoint.pt`` exists resumes, a
     finished one (``policy.pt``) is skipped."""
     from egr_ms.profiles import STUDY_METHODS
@@ -162,16 +193,17 @@ def stage_train(out: Path, profile: Profile) -> Path:
                 "--seed", str(profile.train.seed), "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
         return argv + ["--resume"] if (run_dir / "checkpoint.pt").exists() else argv
 
-    _run_methods(out, profile, "train", command)
+    return command, None
+
+
+def stage_train(out: Path, profile: Profile) -> Path:
+    _run_methods(out, profile, "train", *_train_job(out, profile))
     return out / "train"
 
 
-PROBE_OPERATOR = "blur"  # a corruption no method trains with (EGR's training operator erases rectangles)
-
-
-def _evaluate_methods(out: Path, profile: Profile, stage: str, flags: list[str], done: dict) -> Path:
-    """``python -m egr_ms.eval`` of every trained method on the run's benchmark into ``out/<stage>/<method>``
-    (each resumes its records), then a ``done.json`` per method."""
+def _eval_job(out: Path, profile: Profile, stage: str, flags: list[str], done: dict) -> tuple[Command, Finish]:
+    """``python -m egr_ms.eval`` of a trained run on the run folder's benchmark into ``out/<stage>/<run>`` (it
+    resumes its records), then the run's ``done.json``."""
     e = profile.evaluation
 
     train_data = out / "demos" / "train"  # Suite 1's constant baseline (if it was deleted: mse_const is null)
@@ -186,23 +218,49 @@ def _evaluate_methods(out: Path, profile: Profile, stage: str, flags: list[str],
                 "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else []),
                 *(["--train-data", str(train_data)] if train_data.is_dir() else [])]
 
-    _run_methods(out, profile, stage, command)
-    for name in profile.runs:
+    def finish(name: str) -> None:
         write_json(out / stage / name / "done.json", done)
-    return out / stage
+
+    return command, finish
 
 
-def stage_eval(out: Path, profile: Profile) -> Path:
+PROBE_OPERATOR = "blur"  # a corruption no method trains with (EGR's training operator erases rectangles)
+
+
+def _suites_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
     """Suite 1 and Suite 2 of every trained method."""
     e = profile.evaluation
     flags = ["--suite", "all", "--trials", str(e.trials), "--num-envs", str(e.num_envs), "--vector", "sync"]
-    return _evaluate_methods(out, profile, "eval", flags, dict(trials=e.trials, segments_per_kind=e.segments_per_kind))
+    return _eval_job(out, profile, "eval", flags, dict(trials=e.trials, segments_per_kind=e.segments_per_kind))
+
+
+def _probe_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
+    """The generalisation probe: Suite 1 of every method with Gaussian blur instead of erasure, same segments."""
+    return _eval_job(out, profile, "probe", ["--suite", "1", "--operator", PROBE_OPERATOR],
+                     dict(operator=PROBE_OPERATOR, suite=1))
+
+
+def stage_eval(out: Path, profile: Profile) -> Path:
+    _run_methods(out, profile, "eval", *_suites_job(out, profile))
+    return out / "eval"
 
 
 def stage_probe(out: Path, profile: Profile) -> Path:
-    """The generalisation probe: Suite 1 of every method with Gaussian blur instead of erasure, same segments."""
-    return _evaluate_methods(out, profile, "probe", ["--suite", "1", "--operator", PROBE_OPERATOR],
-                             dict(operator=PROBE_OPERATOR, suite=1))
+    _run_methods(out, profile, "probe", *_probe_job(out, profile))
+    return out / "probe"
+
+
+# The stages whose work is per run; when several of them are due, main() runs them as one queue (_run_stages), so
+# that evaluations fill the cores the shorter trainings leave free
+RUN_JOBS: dict[str, Callable[[Path, Profile], tuple[Command, Finish]]] = {
+    "train": _train_job, "eval": _suites_job, "probe": _probe_job}
+
+
+def stage_runs(out: Path, profile: Profile, stages: list[str]) -> Path:
+    """The due ``stages`` of ``RUN_JOBS`` (in that order) in one queue: each run's evaluation follows its own
+    training, not the last one's."""
+    _run_stages(out, profile, {s: RUN_JOBS[s](out, profile) for s in stages})
+    return out / stages[-1]
 
 
 def stage_bench_train(out: Path, profile: Profile) -> Path:
@@ -337,29 +395,39 @@ def main(argv: list[str] | None = None) -> dict:
     shard = f"_{profile.shard}" if profile.shard else ""  # seed K's files beside seed 0's
     write_json(out / f"profile{shard}.json", asdict(profile))  # every size and seed this run used
     summary = {}
+
+    def due(name: str) -> bool:
+        outputs = STAGES[name][0]
+        return (chosen is None or name in chosen) and (args.force or not all((out / f).exists()
+                                                                             for f in outputs(profile)))
+
     for name, (outputs, run) in STAGES.items():
-        if chosen is not None and name not in chosen:
+        if chosen is not None and name not in chosen or name in summary:
             continue
         if name == "publish":
             results = Path(args.results or f"results/{profile.name}")
             summary[name] = ("ran", 0.0, results)
             print(f"published {len(publish(out, results))} files to {results}")
             continue
-        targets = [out / f for f in outputs(profile)]
-        if all(t.exists() for t in targets) and not args.force:
+        if not due(name):
+            targets = [out / f for f in outputs(profile)]
             summary[name] = ("skipped (done)", 0.0, targets[0] if len(targets) == 1 else out / name)
             continue
+        group = [s for s in RUN_JOBS if due(s)] if name in RUN_JOBS else [name]  # one queue for train, eval, probe
+        label = "+".join(group)
         t0 = time.perf_counter()
-        print(f"[{time.strftime('%H:%M:%S')}] stage {name} ({list(STAGES).index(name) + 1}/{len(STAGES)})", flush=True)
-        path = run(out, profile)
-        summary[name] = ("ran", time.perf_counter() - t0, path)
-        print(f"[{time.strftime('%H:%M:%S')}] stage {name} done in {summary[name][1] / 60:.1f} min", flush=True)
+        print(f"[{time.strftime('%H:%M:%S')}] stage {label} ({list(STAGES).index(name) + 1}/{len(STAGES)})", flush=True)
+        path = stage_runs(out, profile, group) if len(group) > 1 else run(out, profile)
+        wall = time.perf_counter() - t0
+        for s in group:
+            summary[s] = ("ran" if len(group) == 1 else f"ran ({label})", wall, out / s if len(group) > 1 else path)
+        print(f"[{time.strftime('%H:%M:%S')}] stage {label} done in {wall / 60:.1f} min", flush=True)
         times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
         # wall time of the run that finished the stage (a resumed stage counts its last run only)
-        write_json(out / "stages.json", times | {name + shard: round(summary[name][1], 1)})
-    print(f"\n{'stage':<12} {'status':<16} {'wall s':>8}  output")
+        write_json(out / "stages.json", times | {label + shard: round(wall, 1)})
+    print(f"\n{'stage':<12} {'status':<28} {'wall s':>8}  output")
     for name, (status, wall, path) in summary.items():
-        print(f"{name:<12} {status:<16} {wall:8.1f}  {path}")
+        print(f"{name:<12} {status:<28} {wall:8.1f}  {path}")
     bench = out / "bench_env.json"
     if bench.exists():
         b = json.loads(bench.read_text())

@@ -86,8 +86,13 @@ def test_a_seed_shard_trains_and_evaluates_its_own_runs(tmp_path, monkeypatch):
     from dataclasses import replace
 
     seen = {}
-    monkeypatch.setattr(pipeline, "_run_methods", lambda out, profile, stage, command: seen.update(
-        {(stage, run): command(run) for run in profile.runs}))
+    def run_methods(out, profile, stage, command, finish=None):
+        for run in profile.runs:
+            seen[stage, run] = command(run)
+            if finish is not None:
+                finish(run)
+
+    monkeypatch.setattr(pipeline, "_run_methods", run_methods)
     smoke = PROFILES["smoke"]
     shard = replace(smoke, train=replace(smoke.train, seed=2), methods=("vanilla", "egr"))
     assert shard.runs == {"vanilla_seed2": "vanilla", "egr_seed2": "egr"}
@@ -164,3 +169,50 @@ def test_the_pipeline_starts_the_costliest_runs_first(tmp_path, monkeypatch):
     profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "moddrop", "egr", "egr_contact"))
     pipeline._run_methods(tmp_path, profile, "train", lambda name: ["-c", "pass", name])
     assert started == ["egr", "egr_contact", "vanilla", "moddrop"]
+
+
+def test_evaluations_fill_the_cores_the_cheap_trainings_leave(tmp_path, monkeypatch):
+    """train, eval and probe in one queue: on two cores EGR trains on one while the other trains vanilla, then
+    evaluates and probes it, before EGR's training ends; a failed training runs none of its run's later stages."""
+    import subprocess
+    import threading
+    from dataclasses import replace
+
+    vanilla_probed = threading.Event()
+    ended, finished = [], []
+
+    def fake_run(argv, **kw):
+        stage, name = argv[-2], argv[-1]
+        if (stage, name) == ("train", "egr"):
+            vanilla_probed.wait(10)  # EGR's training is the long one: it ends once the other core probed vanilla
+        if (stage, name) == ("probe", "vanilla"):
+            vanilla_probed.set()
+        ended.append((stage, name))
+        return subprocess.CompletedProcess(argv, int((stage, name) == ("train", "moddrop")))
+
+    def job(stage):
+        return (lambda name: ["-c", "pass", stage, name]), (lambda name: finished.append((stage, name)))
+
+    monkeypatch.setattr(subprocess, "run", fake_run)
+    profile = replace(PROFILES["smoke"], parallel_runs=2, methods=("vanilla", "moddrop", "egr"))
+    with pytest.raises(RuntimeError, match=r"train failed for \['moddrop'\]"):
+        pipeline._run_stages(tmp_path, profile, {s: job(s) for s in ("train", "eval", "probe")})
+    assert ended.index(("probe", "vanilla")) < ended.index(("train", "egr"))
+    assert ended[-2:] == [("eval", "egr"), ("probe", "egr")]
+    assert not {("eval", "moddrop"), ("probe", "moddrop")} & set(ended)
+    assert sorted(finished) == sorted(set(ended) - {("train", "moddrop")})  # finish: after each success only
+
+
+def test_main_runs_the_due_per_run_stages_as_one_queue(tmp_path, monkeypatch):
+    groups = []
+    monkeypatch.setattr(pipeline, "stage_runs", lambda out, profile, stages: groups.append(stages) or out)
+    pipeline.main(["--profile", "smoke", "--out", str(tmp_path), "--stages", "train,eval,probe", "--quiet"])
+    (tmp_path / "train").mkdir()
+    for run in PROFILES["smoke"].runs:  # trained: the next call evaluates and probes only
+        (tmp_path / "train" / run).mkdir()
+        (tmp_path / "train" / run / "policy.pt").write_text("")
+    summary = pipeline.main(["--profile", "smoke", "--out", str(tmp_path), "--stages", "train,eval,probe", "--quiet"])
+    assert groups == [["train", "eval", "probe"], ["eval", "probe"]]
+    assert summary["train"][0] == "skipped (done)" and summary["probe"][0] == "ran (eval+probe)"
+    times = json.loads((tmp_path / "stages.json").read_text())
+    assert set(times) == {"train+eval+probe", "eval+probe"}

@@ -231,7 +231,7 @@ def test_pipeline_eval_passes_its_training_demos(tmp_path, monkeypatch):
     from egr_ms.profiles import PROFILES
 
     seen = {}
-    monkeypatch.setattr(pipeline, "_run_methods", lambda out, profile, stage, command: seen.update(
+    monkeypatch.setattr(pipeline, "_run_methods", lambda out, profile, stage, command, finish=None: seen.update(
         {stage: command("egr")}))
     (tmp_path / "demos" / "train").mkdir(parents=True)
     pipeline.stage_eval(tmp_path, PROFILES["smoke"])

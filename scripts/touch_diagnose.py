@@ -1,0 +1,101 @@
+"""How do touch slides fail? Closed-loop Clean trials of the touch benchmark segments, with the pad's track.
+
+For each touch benchmark segment the policy drives from the segment's snapshot as in Suite 2 (replan every
+``--stride`` steps). At every step the pad's signed distance to the feature along the slide axis
+(``pad_to_feature``, negative: the feature is still ahead), whether the gel is pressed into the surface, the
+pad's speed and the commanded right-arm action are read. Printed per trial: success, the start and final
+``pad_to_feature``, how far the pad slid along +y, the share of steps pressed on the surface, the mean commanded
++y and z of the right arm while the feature is still ahead, and whether the pad passed the feature. These separate
+the ways a slide can fail: never sliding (slid ~ 0), lifting off (pressed share low), sliding past the feature
+(passed and final > 0) or stopping short.
+
+Usage: python scripts/touch_diagnose.py --ckpt NAME=runs/quick/train/egr/policy.pt [--ckpt ...] [--out F.jsonl]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+
+import numpy as np
+import torch
+
+
+def main() -> None:
+    p = argparse.ArgumentParser()
+    p.add_argument("--ckpt", action="append", required=True, help="NAME=PATH, repeatable")
+    p.add_argument("--stride", type=int, default=None)
+    p.add_argument("--segments", type=int, default=None, help="first K touch benchmark segments")
+    p.add_argument("--out", default=None, help="JSONL of per-trial results")
+    args = p.parse_args()
+    torch.set_num_threads(1)
+    logging.getLogger("mani_skill").setLevel(logging.ERROR)
+
+    import gymnasium as gym
+
+    import egr_ms.envs  # noqa: F401
+    from egr_ms import layout
+    from egr_ms.demos.benchmark import load_benchmark
+    from egr_ms.demos.dataset import state_vector
+    from egr_ms.envs import restore
+    from egr_ms.eval.policies import float_views
+    from egr_ms.policy_runner import PolicyRunner
+
+    segs = list(load_benchmark(kinds=("touch",)))[: args.segments]
+    envs: dict[str, object] = {}
+    rows = []
+    for spec in args.ckpt:
+        name, path = spec.split("=", 1)
+        runner = PolicyRunner.load(path)
+        stride = args.stride or runner.cfg.chunk // 2
+        for seg in segs:
+            if seg.task not in envs:
+                envs[seg.task] = gym.make(seg.task, obs_mode="rgb+segmentation",
+                                          control_mode="pd_ee_delta_pos").unwrapped
+            env = envs[seg.task]
+            obs = restore(env, seg)
+            gen = torch.Generator().manual_seed(0)
+            y0 = float(env.agent.gel_centre()[0, 1])
+            track, steps, success = [], 0, False
+            while steps < seg.budget and not success:
+                imgs = {s: obs["sensor_data"][s]["rgb"][:1] for s in layout.SENSORS}
+                state = state_vector(obs["agent"])[:1]
+                chunk = runner.predict(float_views(imgs, runner.sensors), state, env.instructions[:1],
+                                       generator=gen)[0].clamp(-1, 1)
+                for a in chunk[:stride]:
+                    ahead = float(env.pad_to_feature()[0]) < 0
+                    obs, _, _, _, _ = env.step(a[None])
+                    steps += 1
+                    success = bool(env.segment[0] > seg.index)
+                    track.append(dict(d=float(env.pad_to_feature()[0]), on=bool(env.pad_on_surface()[0]),
+                                      speed=float(env.pad_speed()[0]), ahead=ahead,
+                                      ay=float(a[layout.RIGHT_ARM][1]), az=float(a[layout.RIGHT_ARM][2])))
+                    if success or steps >= seg.budget:
+                        break
+            d = np.array([t["d"] for t in track])
+            before = [t for t in track if t["ahead"]] or track
+            row = dict(run=name, segment=seg.id, success=success, steps=steps, budget=seg.budget,
+                       start=round(float(d[0]), 4), final=round(float(d[-1]), 4),
+                       slid=round(float(env.agent.gel_centre()[0, 1]) - y0, 4),
+                       pressed=round(float(np.mean([t["on"] for t in track])), 3),
+                       passed=bool((d >= 0).any()),
+                       ay_ahead=round(float(np.mean([t["ay"] for t in before])), 4),
+                       az_ahead=round(float(np.mean([t["az"] for t in before])), 4),
+                       final_speed=round(track[-1]["speed"], 4))
+            rows.append(row)
+            print(json.dumps(row), flush=True)
+    for name in dict.fromkeys(r["run"] for r in rows):
+        rs = [r for r in rows if r["run"] == name]
+        ay, az = np.mean([r["ay_ahead"] for r in rs]), np.mean([r["az_ahead"] for r in rs])
+        print(f"{name}: success {np.mean([r['success'] for r in rs]):.0%} of {len(rs)}; median slid "
+              f"{np.median([r['slid'] for r in rs]) * 100:.1f} cm; pressed {np.mean([r['pressed'] for r in rs]):.0%}"
+              f" of steps; passed the feature in {sum(r['passed'] for r in rs)}; mean commanded +y / z while the "
+              f"feature is ahead {ay:+.3f} / {az:+.3f}")
+    if args.out:
+        with open(args.out, "w") as f:
+            f.writelines(json.dumps(r) + "\n" for r in rows)
+
+
+if __name__ == "__main__":
+    main()
