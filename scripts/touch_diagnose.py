@@ -1,13 +1,16 @@
 """How do touch slides fail? Closed-loop Clean trials of the touch benchmark segments, with the pad's track.
 
 For each touch benchmark segment the policy drives from the segment's snapshot as in Suite 2 (replan every
-``--stride`` steps). At every step the pad's signed distance to the feature along the slide axis
-(``pad_to_feature``, negative: the feature is still ahead), whether the gel is pressed into the surface, the
-pad's speed and the commanded right-arm action are read. Printed per trial: success, the start and final
+``--stride`` steps). At every step we read the pad's signed distance to the feature along the slide axis
+(``pad_to_feature``, negative: the feature is still ahead), whether the gel is pressed into the surface, how deep,
+the pad's speed and the commanded right-arm action. Printed per trial: success, the start and final
 ``pad_to_feature``, how far the pad slid along +y, the share of steps pressed on the surface, the mean commanded
-+y and z of the right arm while the feature is still ahead, and whether the pad passed the feature. These separate
-the ways a slide can fail: never sliding (slid ~ 0), lifting off (pressed share low), sliding past the feature
-(passed and final > 0) or stopping short.
++y and z of the right arm while the feature is still ahead, whether the pad passed the feature, how far the base
+moved and turned (the demos hold it still), the mean commanded action, and the gel's mean indentation over the
+trial's second half (the scripted press holds 1.2 mm; at 2 mm the gel sits on its rigid backing, whose friction
+stalls a slide). These separate the ways a slide can fail: never sliding, lifting off (pressed share low),
+stalling (slid little, pressed deep), the base drifting the pad off its line, sliding past the feature, or
+stopping short.
 
 Usage: python scripts/touch_diagnose.py --ckpt NAME=runs/quick/train/egr/policy.pt [--ckpt ...] [--out F.jsonl]
 """
@@ -39,6 +42,7 @@ def main() -> None:
     from egr_ms.demos.benchmark import load_benchmark
     from egr_ms.demos.dataset import state_vector
     from egr_ms.envs import restore
+    from egr_ms.envs.room import wrap_angle
     from egr_ms.eval.policies import float_views
     from egr_ms.policy_runner import PolicyRunner
 
@@ -56,7 +60,7 @@ def main() -> None:
             env = envs[seg.task]
             obs = restore(env, seg)
             gen = torch.Generator().manual_seed(0)
-            y0 = float(env.agent.gel_centre()[0, 1])
+            y0, base0 = float(env.agent.gel_centre()[0, 1]), env.agent.base_pose[0].clone()
             track, steps, success = [], 0, False
             while steps < seg.budget and not success:
                 imgs = {s: obs["sensor_data"][s]["rgb"][:1] for s in layout.SENSORS}
@@ -70,7 +74,9 @@ def main() -> None:
                     success = bool(env.segment[0] > seg.index)
                     track.append(dict(d=float(env.pad_to_feature()[0]), on=bool(env.pad_on_surface()[0]),
                                       speed=float(env.pad_speed()[0]), ahead=ahead,
-                                      ay=float(a[layout.RIGHT_ARM][1]), az=float(a[layout.RIGHT_ARM][2])))
+                                      indent=float(env.SURFACE_TOP - env.agent.gel_centre()[0, 2]),
+                                      ay=float(a[layout.RIGHT_ARM][1]), az=float(a[layout.RIGHT_ARM][2]),
+                                      action=a.tolist()))
                     if success or steps >= seg.budget:
                         break
             d = np.array([t["d"] for t in track])
@@ -82,7 +88,11 @@ def main() -> None:
                        passed=bool((d >= 0).any()),
                        ay_ahead=round(float(np.mean([t["ay"] for t in before])), 4),
                        az_ahead=round(float(np.mean([t["az"] for t in before])), 4),
-                       final_speed=round(track[-1]["speed"], 4))
+                       final_speed=round(track[-1]["speed"], 4),
+                       base_moved=round(float(torch.linalg.norm(env.agent.base_pose[0, :2] - base0[:2])), 4),
+                       base_turned=round(float(wrap_angle(env.agent.base_pose[0, 2] - base0[2]).abs()), 4),
+                       action_mean=np.round(np.mean([t["action"] for t in track], 0), 4).tolist(),
+                       indent_mm=round(1000 * float(np.mean([t["indent"] for t in track[len(track) // 2:]])), 2))
             rows.append(row)
             print(json.dumps(row), flush=True)
     for name in dict.fromkeys(r["run"] for r in rows):
@@ -91,7 +101,10 @@ def main() -> None:
         print(f"{name}: success {np.mean([r['success'] for r in rs]):.0%} of {len(rs)}; median slid "
               f"{np.median([r['slid'] for r in rs]) * 100:.1f} cm; pressed {np.mean([r['pressed'] for r in rs]):.0%}"
               f" of steps; passed the feature in {sum(r['passed'] for r in rs)}; mean commanded +y / z while the "
-              f"feature is ahead {ay:+.3f} / {az:+.3f}")
+              f"feature is ahead {ay:+.3f} / {az:+.3f}; indentation in the second half "
+              f"{np.median([r['indent_mm'] for r in rs]):.2f} mm (median); base moved "
+              f"{np.median([r['base_moved'] for r in rs]) * 100:.1f} cm and turned "
+              f"{np.median([r['base_turned'] for r in rs]):.3f} rad (median)")
     if args.out:
         with open(args.out, "w") as f:
             f.writelines(json.dumps(r) + "\n" for r in rows)

@@ -14,6 +14,8 @@ optics presets.
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import sapien
 import torch
@@ -24,6 +26,7 @@ from mani_skill.agents.controllers import (
     PDJointPosControllerConfig,
     PDJointPosMimicControllerConfig,
 )
+from mani_skill.agents.controllers.pd_base_vel import PDBaseVelController
 from mani_skill.agents.controllers.pd_ee_pose import PDEEPosController
 from mani_skill.agents.registration import register_agent
 from mani_skill.sensors.camera import CameraConfig
@@ -39,6 +42,12 @@ REST_ARM = {"yaw": 0.0, "shoulder": -0.2, "elbow": 1.2, "forearm_roll": 0.0, "wr
 
 # Per-step limits of the normalised actions (control at 20 Hz).
 BASE_VEL = (0.6, 0.6, 1.2)  # m/s, m/s, rad/s
+# Optional deadband on the base command (a control, off by default): a command whose every normalised component
+# is under EGR_BASE_DEADBAND is zero, as some base drivers do. Why it exists: the flow policies leak small base
+# commands (~0.01, 6 mm/s) into touch slides, whose demos hold the base still; the experts command either 0 or at
+# least 0.146, so a deadband under that changes no demo (results/diagnosis/README.md, section 14, measured it).
+BASE_DEADBAND_ENV = "EGR_BASE_DEADBAND"
+BASE_DEADBAND = float(os.environ.get(BASE_DEADBAND_ENV, "0"))
 TORSO_STEP = 0.02  # m per control step
 EE_STEP = 0.03  # m per control step
 JOINT_STEP = 0.1  # rad per control step
@@ -74,6 +83,29 @@ class EEPosController(PDEEPosController):
 
 class EEPosControllerConfig(PDEEPosControllerConfig):
     controller_cls = EEPosController
+
+
+def deadband(action: torch.Tensor, threshold: float) -> torch.Tensor:
+    """(B, 3) normalised base commands with every row whose components are all under ``threshold`` set to 0.
+
+    >>> deadband(torch.tensor([[0.01, -0.04, 0.02], [0.01, 0.25, 0.0]]), 0.05).tolist()
+    [[0.0, 0.0, 0.0], [0.009999999776482582, 0.25, 0.0]]
+    """
+    if threshold <= 0:
+        return action
+    return torch.where(action.abs().amax(-1, keepdim=True) < threshold, torch.zeros_like(action), action)
+
+
+class BaseVelController(PDBaseVelController):
+    """ManiSkill's base velocity controller with an optional deadband (``BASE_DEADBAND``) on the normalised
+    command."""
+
+    def set_action(self, action):
+        super().set_action(deadband(torch.as_tensor(action), BASE_DEADBAND))
+
+
+class BaseVelControllerConfig(PDBaseVelControllerConfig):
+    controller_cls = BaseVelController
 
 
 def _camera_quat(pitch: float) -> list[float]:
@@ -129,7 +161,7 @@ class MobileBimanual(BaseAgent):
     # ------------------------------------------------------------------ controllers
     @property
     def _controller_configs(self):
-        base = PDBaseVelControllerConfig(U.BASE_JOINTS, lower=[-v for v in BASE_VEL], upper=list(BASE_VEL),
+        base = BaseVelControllerConfig(U.BASE_JOINTS, lower=[-v for v in BASE_VEL], upper=list(BASE_VEL),
                                          damping=1000, force_limit=2000)
         torso = PDJointPosControllerConfig([U.TORSO_JOINT], -TORSO_STEP, TORSO_STEP, stiffness=1e5,
                                            damping=3e3, force_limit=1e5, use_delta=True, use_target=True)
