@@ -310,8 +310,17 @@ PROGRESS_FILE = "progress.json"  # a run's live progress (_run_methods): not a r
 PUBLISH_MANIFEST = "published.txt"
 
 
+def _unfinished_run(out: Path, rel: Path) -> bool:
+    """A file of a run still training or evaluating (``train/<run>/`` without ``policy.pt``, ``eval/<run>/`` or
+    ``probe/<run>/`` without ``done.json``): not a result yet (say, a shard running beside this one)."""
+    if len(rel.parts) < 3 or rel.parts[0] not in RUN_JOBS:
+        return False
+    return not (out / rel.parts[0] / rel.parts[1] / ("policy.pt" if rel.parts[0] == "train" else "done.json")).exists()
+
+
 def publish(out: Path, results: Path) -> list[Path]:
-    """Copy the small result files of the run in ``out`` to ``results`` (same layout); returns the copies.
+    """Copy the small result files of the run in ``out`` to ``results`` (same layout), leaving out runs not yet
+    finished; returns the copies.
 
     ``results/published.txt`` lists what was copied; a file an earlier publish copied that this run no longer has
     is removed, so ``results`` is exactly the run's (files put there by hand are left alone)."""
@@ -325,7 +334,7 @@ def publish(out: Path, results: Path) -> list[Path]:
     for src in sorted(out.rglob("*")):
         rel = src.relative_to(out)
         if (not src.is_file() or src.suffix not in PUBLISHED or rel.parts[0] in UNPUBLISHED or src.name == PROGRESS_FILE
-                or src.stat().st_size > PUBLISH_MAX_BYTES):
+                or src.stat().st_size > PUBLISH_MAX_BYTES or _unfinished_run(out, rel)):
             continue
         dst = results / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
@@ -437,9 +446,11 @@ def main(argv: list[str] | None = None) -> dict:
     if tasks.exists():
         for task_id, sps in json.loads(tasks.read_text()).items():
             print(f"  {task_id:<24} {sps:6.1f} steps/s")
-    study = out / "report" / "study.md"
-    if study.exists():
-        print("\n" + study.read_text())
+    # this shard's verdicts, or those over every shard in the run folder when there are several
+    study = next((f for f in (out / "report" / "all_seeds" / "study.md", out / _report_dir(profile) / "study.md")
+                  if f.exists()), None)
+    if study is not None:
+        print(f"\n{study}:\n" + study.read_text())
     return summary
 
 

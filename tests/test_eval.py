@@ -424,3 +424,21 @@ def test_report_tests_nav_final_distance_where_the_records_have_it(tmp_path):
     w = stats.wilcoxon_one_sided([0.1 + i for i in range(6)], [0.3 + i for i in range(6)], "final_dist")
     assert ["Final dist", "NAV / Clean", "EGR vs vanilla", "6", "6", f"{w.statistic:.1f}",
             tables.format_p(w.pvalue)] in rows and w.pvalue == 1 / 64  # every segment nearer: the exact floor
+
+
+def test_suite1_over_seeds_averages_each_segment_over_its_seeds(tmp_path):
+    """Two shards' Suite 1 records of one method: each segment's MSEs are the mean over the seeds, in the study's
+    Ratio and in the report's table (not the first seed's record)."""
+    from egr_ms.eval.study import _suite1_ratio
+
+    full = {0: [0.10, 0.20, 0.30], 1: [0.30, 0.40, 0.10]}
+    corrupt = {0: [0.20, 0.20, 0.30], 1: [0.60, 0.80, 0.20]}
+    recs = [dict(suite=1, ckpt_id=f"v{k}", ckpt=f"v{k}.pt", method="vanilla", train_seed=k, segment=f"man{i}",
+                 kind="MAN", regime="NoUseless", mse_full=full[k][i], mse_corrupt=corrupt[k][i], pred_shift=0.01 * k,
+                 mse_const=0.5) for k in (0, 1) for i in range(3)]
+    f, c = np.mean([full[0], full[1]], 0), np.mean([corrupt[0], corrupt[1]], 0)
+    ratio, n, _ = _suite1_ratio(recs, "MAN", "NoUseless")["vanilla"]
+    assert n == 3 and ratio == pytest.approx(100 * (c.mean() / f.mean() - 1))
+    rows, _ = report.suite1_rows(recs)
+    assert rows[0]["Full MSE"] == tables.format_mse(*stats.mean_se(f))
+    assert rows[0]["Shift"].startswith("0.0050")

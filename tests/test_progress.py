@@ -61,6 +61,7 @@ def test_publish_leaves_progress_files_out(tmp_path):
     out, results = tmp_path / "run", tmp_path / "results"
     (out / "train" / "vanilla").mkdir(parents=True)
     (out / "train" / "vanilla" / "metrics.csv").write_text("step\n1\n")
+    (out / "train" / "vanilla" / "policy.pt").write_text("")
     (out / "train" / "vanilla" / pipeline.PROGRESS_FILE).write_text("{}")
     copies = pipeline.publish(out, results)
     assert [c.name for c in copies] == ["metrics.csv"]
@@ -216,3 +217,16 @@ def test_main_runs_the_due_per_run_stages_as_one_queue(tmp_path, monkeypatch):
     assert summary["train"][0] == "skipped (done)" and summary["probe"][0] == "ran (eval+probe)"
     times = json.loads((tmp_path / "stages.json").read_text())
     assert set(times) == {"train+eval+probe", "eval+probe"}
+
+
+def test_publish_leaves_out_runs_not_yet_finished(tmp_path):
+    out, results = tmp_path / "run", tmp_path / "results"
+    for run in ("vanilla", "egr_seed2"):
+        (out / "train" / run).mkdir(parents=True)
+        (out / "train" / run / "metrics.csv").write_text("step\n1\n")
+        (out / "eval" / run).mkdir(parents=True)
+        (out / "eval" / run / "suite1.jsonl").write_text("{}\n")
+    (out / "train" / "vanilla" / "policy.pt").write_text("")
+    (out / "eval" / "vanilla" / "done.json").write_text("{}")
+    copies = {c.relative_to(results).as_posix() for c in pipeline.publish(out, results)}
+    assert copies == {"train/vanilla/metrics.csv", "eval/vanilla/suite1.jsonl", "eval/vanilla/done.json"}

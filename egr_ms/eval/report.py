@@ -122,6 +122,13 @@ def by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str],
     return methods, {m: {s: cell[m][s] for s in common} for m in methods}
 
 
+def seed_mean(recs: list[dict], key: str) -> float:
+    """A segment's Suite 1 value over its records, one per training seed (one record: its value). A record
+    without the field (or with null) makes it nan, which the tables show as n/a."""
+    values = [r.get(key) for r in recs]
+    return float(np.mean(values)) if values and all(v is not None for v in values) else float("nan")
+
+
 # ---------------------------------------------------------------------------------------------------- Suite 1
 S1_HEADER = ["Panel", "Method", "n", "Full MSE", "Corrupt MSE", "Ratio %", "Shift"]
 
@@ -134,12 +141,12 @@ def suite1_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
         segs = {m: list(cell[m]) for m in methods}
         if not segs[methods[0]]:
             continue
-        full = {m: np.array([cell[m][s][0]["mse_full"] for s in segs[m]]) for m in methods}
-        corrupt = {m: np.array([cell[m][s][0]["mse_corrupt"] for s in segs[m]]) for m in methods}
+        # per segment, the mean over training seeds (the records of several shards)
+        full = {m: np.array([seed_mean(cell[m][s], "mse_full") for s in segs[m]]) for m in methods}
+        corrupt = {m: np.array([seed_mean(cell[m][s], "mse_corrupt") for s in segs[m]]) for m in methods}
         # prediction shift (records before it was recorded: nan, shown n/a): corrupted against clean prediction
         # under the same noise, a sensitivity that does not need an accurate policy
-        shift = {m: np.array([cell[m][s][0].get("pred_shift", np.nan) for s in segs[m]], dtype=float)
-                 for m in methods}
+        shift = {m: np.array([seed_mean(cell[m][s], "pred_shift") for s in segs[m]], dtype=float) for m in methods}
         cells = {m: stats.suite1_cell(full[m], corrupt[m]) for m in methods}
         best = _best({m: cells[m].ratio for m in methods}, lower=True)
         least_shift = _best({m: float(shift[m].mean()) for m in methods if np.isfinite(shift[m]).all()}, lower=True)
@@ -187,10 +194,11 @@ def suite1_const_rows(records: list[dict]) -> list[dict]:
             continue
         methods, cell = by_segment(records, kind, regime)
         for m in methods:
-            recs = [rs[0] for rs in cell[m].values()]
+            # per segment, the mean over training seeds (mse_const is the same for every seed)
+            recs = [{k: seed_mean(rs, k) for k in ("mse_full", "mse_const")} for rs in cell[m].values()]
             if not recs:
                 continue
-            paired = np.array([(r["mse_full"], r["mse_const"]) for r in recs if r.get("mse_const") is not None],
+            paired = np.array([(r["mse_full"], r["mse_const"]) for r in recs if not math.isnan(r["mse_const"])],
                               dtype=np.float64).reshape(-1, 2)
             rows.append({"Panel": f"{kind} / {regime}", "Method": m, "n": len(recs),
                          "Full MSE": _mse_cell(np.array([r["mse_full"] for r in recs], dtype=np.float64)),

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from egr_ms.eval import stats, tables
-from egr_ms.eval.report import by_segment, load_records, method_order, seed_rows, segment_values
+from egr_ms.eval.report import by_segment, load_records, method_order, seed_mean, seed_rows, segment_values
 from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
 
 # paper Table 1 (Suite 1 Ratio %) and Table 2 (Suite 2 SR %), per (kind, regime) and method
@@ -42,13 +42,13 @@ USELESS_CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "OneUseless")
 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
     """Per method: Ratio % (of the means), segments n, and the one-sided Wilcoxon p that corrupting raises the
-    per-segment MSE (Delta > 0)."""
+    per-segment MSE (Delta > 0); a segment's MSEs are means over the training seeds its records come from."""
     methods, cell = by_segment(records, kind, regime)
     out = {}
     for m in methods:
         if cell[m]:
-            full = np.array([rs[0]["mse_full"] for rs in cell[m].values()])
-            corrupt = np.array([rs[0]["mse_corrupt"] for rs in cell[m].values()])
+            full = np.array([seed_mean(rs, "mse_full") for rs in cell[m].values()])  # mean over training seeds
+            corrupt = np.array([seed_mean(rs, "mse_corrupt") for rs in cell[m].values()])
             p = stats.wilcoxon_one_sided(corrupt, full, "greater").pvalue
             out[m] = (float(100 * (corrupt.mean() / full.mean() - 1)), len(full), p)
     return out
