@@ -44,6 +44,13 @@ def write_json(path: str | os.PathLike, obj) -> Path:
     return Path(path)
 
 
+def write_jsonl(path: str | os.PathLike, rows) -> Path:
+    """Write ``rows`` as JSON lines, one record per line, atomically."""
+    with atomic_path(path) as tmp:
+        tmp.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return Path(path)
+
+
 def remove_stale_temporaries(folder: str | os.PathLike) -> int:
     """Delete the temporaries an interrupted writer left in ``folder``; returns how many."""
     stale = [p for p in Path(folder).glob(".*.tmp*") if p.is_file()]

@@ -50,7 +50,7 @@ from pathlib import Path
 from egr_ms.choices import check_choice
 from egr_ms.fileio import write_json
 from egr_ms.methods import step_cost
-from egr_ms.profiles import Profile, get_profile
+from egr_ms.profiles import STUDY_METHODS, Profile, get_profile
 
 
 def stage_sensors(out: Path, profile: Profile) -> Path:
@@ -129,6 +129,7 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
     process draws one live line per (stage, run) from them; a line is also printed as each starts and ends."""
     import subprocess
     import sys
+    import threading
     from concurrent.futures import ThreadPoolExecutor
 
     from tqdm import tqdm
@@ -161,12 +162,17 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
             if finish is not None:
                 finish(name)
             if i + 1 < len(stages):  # queued before this future ends, so "all done" below cannot come early
+                # behind every run's first stage: a run whose training is done (skipped at once) must not put its
+                # evaluation ahead of another run's training still waiting to start
+                first_stages_queued.wait()
                 futures.append(pool.submit(run, i + 1, name))
         return stage, name, code
 
     longest_first = sorted(profile.runs, key=lambda n: -step_cost(profile.runs[n]))  # stable: ties keep their order
+    first_stages_queued = threading.Event()
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
         futures.extend(pool.submit(run, 0, name) for name in longest_first)
+        first_stages_queued.set()
         follow(progress_files, lambda: not all(f.done() for f in list(futures)))
         results = [f.result() for f in list(futures)]
     for stage in stages:
@@ -183,8 +189,6 @@ def _run_methods(out: Path, profile: Profile, stage: str, command: Command, fini
 def _train_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
     """Every run (study method) at the profile's training seed; a run whose ``checkpoint.pt`` exists resumes, a
     finished one (``policy.pt``) is skipped."""
-    from egr_ms.profiles import STUDY_METHODS
-
     def command(name: str):
         run_dir = out / "train" / name
         if (run_dir / "policy.pt").exists():
@@ -274,7 +278,8 @@ def stage_report(out: Path, profile: Profile) -> Path:
     from egr_ms.eval.study import write_study
     from egr_ms.eval.tables import training_curves
 
-    runs = list(profile.runs)
+    # every run of this seed in the folder, whichever --methods call made it (the ablations' shard at seed 0)
+    runs = profile.shard_runs([d.name for d in (out / "eval").glob("*")] + list(profile.runs))
     report = out / _report_dir(profile)
     results = [out / "eval" / m for m in runs if (out / "eval" / m).exists()]
     bench = out / "bench_train.json"
@@ -371,6 +376,20 @@ STAGES: dict[str, tuple[Callable[[Profile], list[str]] | None, Callable[[Path, P
 }
 
 
+def _record_profile(path: Path, profile: Profile) -> None:
+    """Write every size and seed this run used to ``path``. A run folder's shard may be trained by several
+    ``--methods`` calls with one profile otherwise: the record lists the union of their methods (a profile that
+    differs in anything else replaces it)."""
+    now = asdict(profile)
+    if path.exists():
+        then = json.loads(path.read_text())
+        if {k: v for k, v in then.items() if k != "methods"} == {k: v for k, v in json.loads(json.dumps(now)).items()
+                                                                 if k != "methods"}:
+            union = set(then["methods"] or STUDY_METHODS) | set(profile.methods or STUDY_METHODS)
+            now["methods"] = [m for m in STUDY_METHODS if m in union]
+    write_json(path, now)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--profile", default="quick", help="quick (the README's main job), smoke or paper")
@@ -402,13 +421,17 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.out or f"runs/{profile.name}")
     out.mkdir(parents=True, exist_ok=True)
     shard = f"_{profile.shard}" if profile.shard else ""  # seed K's files beside seed 0's
-    write_json(out / f"profile{shard}.json", asdict(profile))  # every size and seed this run used
+    _record_profile(out / f"profile{shard}.json", profile)
+    # a --methods call beside the profile's own (the ablations' shard) times its stages under its own key
+    tag = shard + (f"[{','.join(profile.methods)}]" if args.methods else "")
     summary = {}
 
     def due(name: str) -> bool:
         outputs = STAGES[name][0]
-        return (chosen is None or name in chosen) and (args.force or not all((out / f).exists()
-                                                                             for f in outputs(profile)))
+        # the report also follows new runs: a --methods call (say, the ablations) joins its seed's existing report
+        stale = name == "report" and any(summary.get(s, ("",))[0].startswith("ran") for s in RUN_JOBS)
+        return (chosen is None or name in chosen) and (args.force or stale or not all((out / f).exists()
+                                                                                      for f in outputs(profile)))
 
     for name, (outputs, run) in STAGES.items():
         if chosen is not None and name not in chosen or name in summary:
@@ -433,7 +456,7 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"[{time.strftime('%H:%M:%S')}] stage {label} done in {wall / 60:.1f} min", flush=True)
         times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
         # wall time of the run that finished the stage (a resumed stage counts its last run only)
-        write_json(out / "stages.json", times | {label + shard: round(wall, 1)})
+        write_json(out / "stages.json", times | {label + tag: round(wall, 1)})
     print(f"\n{'stage':<12} {'status':<28} {'wall s':>8}  output")
     for name, (status, wall, path) in summary.items():
         print(f"{name:<12} {status:<28} {wall:8.1f}  {path}")

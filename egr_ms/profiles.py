@@ -71,7 +71,22 @@ class Profile:
         """run name -> study method, for this profile's training seed (``train.seed``): the run folder under
         train/, eval/ and probe/ is the method's name at seed 0 and ``<method>_seed<K>`` at seed K, so the shards
         of several seeds live side by side in one run folder."""
-        return {(f"{m}_{self.shard}" if self.shard else m): m for m in (self.methods or tuple(STUDY_METHODS))}
+        return {self.run_name(m): m for m in (self.methods or tuple(STUDY_METHODS))}
+
+    def run_name(self, method: str) -> str:
+        """The run folder name of study method ``method`` at this profile's training seed."""
+        return f"{method}_{self.shard}" if self.shard else method
+
+    def shard_runs(self, names) -> list[str]:
+        """Those of ``names`` (run folders) that are this training seed's runs of any study method, in the study's
+        method order: a shard's report covers every run of its seed, whichever ``--methods`` call trained it (the
+        ablations' shard at seed 0 beside the paper's three methods).
+
+        >>> replace(PROFILES["quick"], methods=("egr_contact",)).shard_runs(["egr_seed1", "egr_contact", "egr"])
+        ['egr', 'egr_contact']
+        """
+        names = set(names)
+        return [self.run_name(m) for m in STUDY_METHODS if self.run_name(m) in names]
 
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M

@@ -19,6 +19,8 @@ import logging
 import numpy as np
 import torch
 
+from egr_ms.fileio import write_jsonl
+
 
 def main() -> None:
     p = argparse.ArgumentParser()
@@ -106,8 +108,7 @@ def main() -> None:
           f" median final {np.median([r['final_dist'] for r in rows]):.2f} m; mean err first/late "
           f"{np.mean([r['err_first'] for r in rows]):.4f} / {np.mean([r['err_late'] for r in rows]):.4f}")
     if args.out:
-        with open(args.out, "w") as f:
-            f.writelines(json.dumps(r) + "\n" for r in rows)
+        write_jsonl(args.out, rows)
 
 
 if __name__ == "__main__":

@@ -22,6 +22,8 @@ import math
 import numpy as np
 import torch
 
+from egr_ms.fileio import atomic_path
+
 # task -> (NAV segment index, MAN segment index after it)
 CASES = {
     "EGR-TidyBlock-v0": (0, 1),
@@ -96,7 +98,7 @@ def main(argv: list[str] | None = None) -> None:
     text = "\n".join(lines)
     print(text)
     if args.out:
-        with open(args.out, "w") as f:
+        with atomic_path(args.out) as tmp, open(tmp, "w") as f:
             f.write(f"# python scripts/nav_tolerance.py --seeds {args.seeds} --first-seed {args.first_seed} "
                     + " ".join(f"--tol {a},{b}" for a, b in tols) + "\n\n" + text + "\n")
 

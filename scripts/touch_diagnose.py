@@ -24,6 +24,8 @@ import logging
 import numpy as np
 import torch
 
+from egr_ms.fileio import write_jsonl
+
 
 def main() -> None:
     p = argparse.ArgumentParser()
@@ -31,7 +33,13 @@ def main() -> None:
     p.add_argument("--stride", type=int, default=None)
     p.add_argument("--segments", type=int, default=None, help="first K touch benchmark segments")
     p.add_argument("--out", default=None, help="JSONL of per-trial results")
+    p.add_argument("--z-floor", type=float, default=None,
+                   help="an intervention: clamp the right arm's normalised z command to at least this (the demos' "
+                        "slides command -0.0003 on average)")
     args = p.parse_args()
+    bad = [c for c in args.ckpt if "=" not in c]
+    if bad:
+        p.error(f"--ckpt takes NAME=PATH, got {bad}")
     torch.set_num_threads(1)
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
 
@@ -67,6 +75,8 @@ def main() -> None:
                 state = state_vector(obs["agent"])[:1]
                 chunk = runner.predict(float_views(imgs, runner.sensors), state, env.instructions[:1],
                                        generator=gen)[0].clamp(-1, 1)
+                if args.z_floor is not None:
+                    chunk[:, layout.RIGHT_ARM.start + 2].clamp_(min=args.z_floor)
                 for a in chunk[:stride]:
                     ahead = float(env.pad_to_feature()[0]) < 0
                     obs, _, _, _, _ = env.step(a[None])
@@ -106,8 +116,7 @@ def main() -> None:
               f"{np.median([r['base_moved'] for r in rs]) * 100:.1f} cm and turned "
               f"{np.median([r['base_turned'] for r in rs]):.3f} rad (median)")
     if args.out:
-        with open(args.out, "w") as f:
-            f.writelines(json.dumps(r) + "\n" for r in rows)
+        write_jsonl(args.out, rows)
 
 
 if __name__ == "__main__":

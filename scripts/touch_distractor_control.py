@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import argparse
 
+from egr_ms.fileio import atomic_path
+
 # (placement, camera) pairs measured; None: no distractors (the control's Clean)
 PLACEMENTS = {"none": None, "head camera": ("camera", "head"), "right wrist camera": ("camera", "right_wrist"),
               "beside, right wrist": ("beside", "right_wrist")}
@@ -68,7 +70,7 @@ def main(argv: list[str] | None = None) -> None:
     text = "\n".join(lines)
     print(text)
     if args.out:
-        with open(args.out, "w") as f:
+        with atomic_path(args.out) as tmp, open(tmp, "w") as f:
             f.write(f"# python scripts/touch_distractor_control.py --seeds {args.seeds} --first-seed "
                     f"{args.first_seed}\n\nScripted expert's slide success with the distractors placed as the slide "
                     f"starts.\n\n{text}\n")

@@ -141,6 +141,44 @@ def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monke
                        (["vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds")]  # verdicts over all seeds
 
 
+def test_the_ablations_shard_joins_its_seeds_report_profile_record_and_timings(tmp_path, monkeypatch):
+    """``--methods augment,egr_contact`` at seed 0 beside the paper's three: seed 0's report covers all five runs
+    (not the ablations alone), profile.json lists the union of the methods, and stages.json times the call under
+    its own key rather than overwriting the main shard's."""
+    from dataclasses import replace
+
+    from egr_ms.eval import report, study
+
+    calls = []
+    monkeypatch.setattr(report, "render", lambda results, out: calls.append(([p.name for p in results], out))
+                        or {"md": out / "report.md"})
+    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
+    for run in ("vanilla", "moddrop", "egr", "augment", "egr_contact", "egr_seed1"):
+        (tmp_path / "eval" / run).mkdir(parents=True)
+        (tmp_path / "eval" / run / "done.json").write_text("{}")
+    ablations = replace(PROFILES["quick"], methods=("augment", "egr_contact"))
+    pipeline.stage_report(tmp_path, ablations)
+    assert (["vanilla", "moddrop", "egr", "augment", "egr_contact"], tmp_path / "report") in calls
+
+    monkeypatch.setattr(pipeline, "stage_runs", lambda out, profile, stages: out)
+    quick = ["--profile", "quick", "--out", str(tmp_path / "run"), "--stages", "train,eval", "--quiet"]
+    pipeline.main(quick)
+    pipeline.main(quick + ["--methods", "augment,egr_contact"])
+    record = json.loads((tmp_path / "run" / "profile.json").read_text())
+    assert record["methods"] == ["vanilla", "moddrop", "egr", "augment", "egr_contact"]
+    times = json.loads((tmp_path / "run" / "stages.json").read_text())
+    assert set(times) == {"train+eval", "train+eval[augment,egr_contact]"}
+    reports = []
+    monkeypatch.setitem(pipeline.STAGES, "report", (pipeline.STAGES["report"][0],
+                                                    lambda out, profile: reports.append(profile.methods) or out))
+    for f in ("report.md", "study.md"):  # the seed's report exists, yet new runs re-render it
+        (tmp_path / "run" / "report").mkdir(exist_ok=True)
+        (tmp_path / "run" / "report" / f).write_text("")
+    pipeline.main(quick[:-2] + ["train,eval,report", "--quiet", "--methods", "egr_uniform"])
+    pipeline.main(quick[:-2] + ["report", "--quiet"])  # no new runs: the report stands
+    assert reports == [("egr_uniform",)]
+
+
 def test_quiet_silences_bars_made_after_tqdm_was_imported(tmp_path, monkeypatch, capsys):
     """--quiet sets TQDM_DISABLE after tqdm is imported, which tqdm itself reads only at import: our bars check it."""
     from egr_ms.progress import follow
@@ -202,6 +240,38 @@ def test_evaluations_fill_the_cores_the_cheap_trainings_leave(tmp_path, monkeypa
     assert ended[-2:] == [("eval", "egr"), ("probe", "egr")]
     assert not {("eval", "moddrop"), ("probe", "moddrop")} & set(ended)
     assert sorted(finished) == sorted(set(ended) - {("train", "moddrop")})  # finish: after each success only
+
+
+def test_a_finished_training_does_not_put_its_evaluation_ahead_of_a_training_still_to_run(tmp_path, monkeypatch):
+    """Resuming a shard whose EGR and vanilla trainings are done: ModDrop's training starts first. (It once waited
+    behind both evaluations: a skipped stage chained its successor before the other runs' first stages were
+    queued.)"""
+    import concurrent.futures
+    import subprocess
+    import threading
+    import time
+    from dataclasses import replace
+
+    started = []
+    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: started.append((argv[-2], argv[-1])) or
+                        subprocess.CompletedProcess(argv, 0))
+
+    def job(stage):
+        done = {"egr", "vanilla"} if stage == "train" else set()
+        return (lambda name: None if name in done else ["-c", "pass", stage, name]), None
+
+    class SlowToQueue(concurrent.futures.ThreadPoolExecutor):  # the worker skips egr's training before vanilla's
+        def submit(self, *args, **kwargs):                       # and moddrop's trainings are queued
+            future = super().submit(*args, **kwargs)
+            if threading.current_thread() is threading.main_thread():
+                time.sleep(0.2)
+            return future
+
+    monkeypatch.setattr(concurrent.futures, "ThreadPoolExecutor", SlowToQueue)
+    profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "moddrop", "egr"))
+    pipeline._run_stages(tmp_path, profile, {s: job(s) for s in ("train", "eval")})
+    assert started[0] == ("train", "moddrop")
+    assert sorted(started[1:]) == [("eval", "egr"), ("eval", "moddrop"), ("eval", "vanilla")]
 
 
 def test_main_runs_the_due_per_run_stages_as_one_queue(tmp_path, monkeypatch):

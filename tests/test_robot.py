@@ -238,3 +238,28 @@ def test_a_camera_with_an_existing_optics_preset_is_one_registry_line():
 
     run = subprocess.run([sys.executable, "-c", CHEST_CAMERA], capture_output=True, text=True, timeout=300)
     assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]
+
+
+def test_the_pad_backing_friction_control_reaches_physx_and_defaults_to_the_gripper_rubber(env):
+    """EGR_PAD_FRICTION (results/diagnosis section 15) sets the tactile pad's material only; unset, the pad keeps
+    the fingers' friction, so the demos and benchmark are those of the gripper material."""
+    from egr_ms.envs import robot
+
+    agent = env.unwrapped.agent
+    pad = [c.physical_material for c in agent.tactile_link._objs[0].collision_shapes]
+    finger = [c.physical_material for c in agent.fingers["right"][0]._objs[0].collision_shapes]
+    assert robot.PAD_FRICTION == robot.GRIPPER_FRICTION  # the test run does not set the control
+    assert [(m.static_friction, m.dynamic_friction) for m in pad] == [(robot.PAD_FRICTION,) * 2]
+    assert [m.static_friction for m in finger] == [robot.GRIPPER_FRICTION]
+
+
+def test_a_numeric_control_that_is_not_a_number_is_refused_by_name(monkeypatch):
+    from egr_ms.envs.robot import env_float
+
+    monkeypatch.setenv("EGR_PAD_FRICTION", "slippery")
+    with pytest.raises(ValueError, match="EGR_PAD_FRICTION='slippery' is not a number"):
+        env_float("EGR_PAD_FRICTION", 2.0)
+    monkeypatch.setenv("EGR_PAD_FRICTION", "0.3")
+    assert env_float("EGR_PAD_FRICTION", 2.0) == 0.3
+    monkeypatch.delenv("EGR_PAD_FRICTION")
+    assert env_float("EGR_PAD_FRICTION", 2.0) == 2.0
