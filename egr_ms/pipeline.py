@@ -281,7 +281,8 @@ def stage_report(out: Path, profile: Profile) -> Path:
     # every run of this seed in the folder, whichever --methods call made it (the ablations' shard at seed 0)
     runs = profile.shard_runs([d.name for d in (out / "eval").glob("*")] + list(profile.runs))
     report = out / _report_dir(profile)
-    results = [out / "eval" / m for m in runs if (out / "eval" / m).exists()]
+    # finished runs only: a shard evaluating beside this one has partial records
+    results = [out / "eval" / m for m in runs if (out / "eval" / m / "done.json").exists()]
     bench = out / "bench_train.json"
     ratio = json.loads(bench.read_text())["inference_egr_over_vanilla"] if bench.exists() else None
     write_study(results, report, ratio)
@@ -289,7 +290,7 @@ def stage_report(out: Path, profile: Profile) -> Path:
     curves = {m: p for m, p in curves.items() if p.exists()}
     if curves:
         training_curves(report / "training_curves.png", curves)
-    probe = [out / "probe" / m for m in runs if (out / "probe" / m).exists()]
+    probe = [out / "probe" / m for m in runs if (out / "probe" / m / "done.json").exists()]
     if probe:
         render(probe, report / "probe")
     every_seed = sorted(d for d in (out / "eval").glob("*") if (d / "done.json").exists())

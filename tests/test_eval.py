@@ -350,6 +350,30 @@ def test_study_claim_2_gives_each_test_its_mde_and_over_seeds_its_bootstrap_inte
     assert "P(improvement) " in claim and stats.EXACT_WILCOXON in claim
 
 
+def test_study_claim_5_checks_egrs_suite1_ratio_in_every_seed_and_over_segments(tmp_path):
+    """Two seeds, 6 MAN NoUseless segments: EGR's Delta is below vanilla's on every segment of both seeds (lower
+    Ratio in both, p = 1/64 over seed-averaged segments); against ModDrop it is lower in seed 0 only. So the claim
+    holds in 1 of 2 comparisons."""
+    from egr_ms.eval.study import study_markdown
+
+    full = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06]
+    extra = {"vanilla": ([0.02] * 6, [0.01] * 6), "egr": ([0.001] * 6, [0.002] * 6),  # seed 0, seed 1 Delta
+             "moddrop": ([0.005] * 6, [0.0] * 6)}
+    for m, deltas in extra.items():
+        recs = [dict(suite=1, ckpt_id=f"{m}{k}", ckpt=f"{m}{k}.pt", method=m, train_seed=k, segment=f"man{i}",
+                     kind="MAN", regime="NoUseless", mse_full=full[i], mse_corrupt=full[i] + deltas[k][i],
+                     pred_shift=deltas[k][i]) for k in (0, 1) for i in range(6)]
+        (tmp_path / m).mkdir()
+        (tmp_path / m / "suite1.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    md = study_markdown([tmp_path / m for m in extra])
+    claim = next(line for line in md.splitlines() if line.startswith("5. "))
+    assert "**holds in part** (1 of 2 comparisons)" in claim
+    # Ratio of means per seed: vanilla 0.02 / 0.035 -> +57%, 0.01 / 0.035 -> +29%; EGR +3%, +6%; ModDrop +14%, +0%
+    assert "MAN/NoUseless vs vanilla: lower in 2 of 2 seeds (Ratio % per seed, EGR vs vanilla: +3 vs +57, +6 vs +29)" \
+        ", p = 0.016 over 6 segments" in claim
+    assert "MAN/NoUseless vs moddrop: lower in 1 of 2 seeds" in claim
+
+
 def test_report_gives_man_approach_and_in_contact_segments_their_own_rows(tmp_path):
     """Records carrying the benchmark's phase add "MAN approach" and "MAN in contact" rows beside the MAN row,
     each over its own segments; records without a phase (older runs) only fill the MAN row."""

@@ -9,12 +9,16 @@ MAN n = 36). The claims checked, each with the numbers that decide it:
 2. EGR improves success under NoUseless / UsefulOnly / SingleUseful over vanilla and over ModDrop (one-sided
    paired Wilcoxon on per-segment SR, p < 0.05);
 3. Clean success is not hurt (EGR's Clean SR at least vanilla's minus one trial's worth);
-4. zero inference overhead (``bench train``'s inference ratio EGR / vanilla at most 1.1, when given).
+4. zero inference overhead (``bench train``'s inference ratio EGR / vanilla at most 1.1, when given);
+5. EGR lowers the action deviation under corruption (the paper's Table 1) below vanilla's and ModDrop's in its
+   three Suite 1 cells: in every training seed's Ratio, and over segments (one-sided Wilcoxon on seed-averaged
+   per-segment Delta, p < 0.05).
 """
 
 from __future__ import annotations
 
 import os
+from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -52,6 +56,33 @@ def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tupl
             p = stats.wilcoxon_one_sided(corrupt, full, "greater").pvalue
             out[m] = (float(100 * (corrupt.mean() / full.mean() - 1)), len(full), p)
     return out
+
+
+def _suite1_seed_ratios(records: list[dict], kind: str, regime: str) -> dict[str, dict]:
+    """Per method, per training seed: Suite 1 Ratio % (of the means over that seed's segments)."""
+    methods, cell = by_segment(records, kind, regime)
+    out: dict[str, dict] = {}
+    for m in methods:
+        per_seed: dict = defaultdict(lambda: ([], []))
+        for rs in cell[m].values():
+            for r in rs:
+                per_seed[r.get("train_seed")][0].append(r["mse_full"])
+                per_seed[r.get("train_seed")][1].append(r["mse_corrupt"])
+        out[m] = {k: float(100 * (np.mean(c) / np.mean(f) - 1)) for k, (f, c) in sorted(
+            per_seed.items(), key=lambda kv: (kv[0] is None, kv[0]))}
+    return out
+
+
+def _suite1_delta_test(records: list[dict], kind: str, regime: str, test: str, ref: str) -> tuple[float, int] | None:
+    """One-sided exact Wilcoxon that ``test``'s per-segment Delta (corrupt - full MSE, averaged over its seeds) is
+    below ``ref``'s, on the segments both have: (p, segments); None without common segments."""
+    _, cell = by_segment(records, kind, regime)
+    common = sorted(set(cell.get(test, {})) & set(cell.get(ref, {})))
+    if not common:
+        return None
+    delta = {m: np.array([seed_mean(cell[m][sg], "mse_corrupt") - seed_mean(cell[m][sg], "mse_full")
+                          for sg in common]) for m in (test, ref)}
+    return stats.wilcoxon_one_sided(delta[test], delta[ref], "less").pvalue, len(common)
 
 
 def _suite2_sr(records: list[dict], kind: str, regime: str) -> tuple[dict[str, np.ndarray], int]:
@@ -98,6 +129,7 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
                      " / ".join(f"{paper[m]:+.1f}" for m in PAPER_METHODS) if paper else "—"])
     lines += [tables.markdown_table(header, rows), "", "## The paper's claims, checked here", ""]
     lines += _claims(sr, s1_ratio, inference_ratio, s2)
+    lines.append(_suite1_claim(s1))
     return "\n".join(lines) + "\n"
 
 
@@ -187,6 +219,33 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
                + ("" if inference_ratio is None else f" (inference time EGR / vanilla = {inference_ratio:.3f}; "
                   "the methods share one architecture and differ in weights only)") + ".")
     return out
+
+
+def _suite1_claim(s1_records: list[dict]) -> str:
+    """Claim 5: EGR's Suite 1 Ratio below each baseline's in every training seed and over segments, in the paper's
+    Suite 1 cells (PAPER_SUITE1)."""
+    parts, wins, total = [], 0, 0
+    for kind, regime in PAPER_SUITE1:
+        ratios = _suite1_seed_ratios(s1_records, kind, regime)
+        if PROPOSED not in ratios:
+            continue
+        for b in (m for m in PAPER_METHODS if m != PROPOSED and m in ratios):
+            seeds = sorted(set(ratios[PROPOSED]) & set(ratios[b]), key=lambda k: (k is None, k))
+            test = _suite1_delta_test(s1_records, kind, regime, PROPOSED, b)
+            if not seeds or test is None:
+                continue
+            lower = sum(ratios[PROPOSED][k] < ratios[b][k] for k in seeds)
+            total += 1
+            wins += lower == len(seeds) and test[0] < 0.05
+            per = ", ".join(f"{ratios[PROPOSED][k]:+.0f} vs {ratios[b][k]:+.0f}" for k in seeds)
+            parts.append(f"{kind}/{regime} vs {b}: lower in {lower} of {len(seeds)} seeds (Ratio % per seed, EGR vs "
+                         f"{b}: {per}), p = {test[0]:.3f} over {test[1]} segments")
+    ok = None if not total else (True if wins == total else (False if not wins else "partly"))
+    return (f"5. *EGR lowers the action deviation under corruption* (Suite 1, the paper's Table 1: EGR's Ratio "
+            f"below the baseline's in every training seed, and a one-sided Wilcoxon on seed-averaged per-segment "
+            f"Delta, {stats.EXACT_WILCOXON}, p < 0.05; with 3 seeds, lower in all 3 has probability 1/8 by chance "
+            f"alone): {_verdict(ok)}" + (f" ({wins} of {total} comparisons). " if total else ". ")
+            + ("; ".join(parts) or "no EGR Suite 1 records") + ".")
 
 
 def write_study(results: Sequence[str | os.PathLike], out: str | os.PathLike,
