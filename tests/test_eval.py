@@ -367,7 +367,8 @@ def test_study_claim_5_checks_egrs_suite1_ratio_in_every_seed_and_over_segments(
         (tmp_path / m / "suite1.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     md = study_markdown([tmp_path / m for m in extra])
     claim = next(line for line in md.splitlines() if line.startswith("5. "))
-    assert "**holds in part** (1 of 2 comparisons)" in claim
+    assert "with 2 seeds, lower in all 2 has probability 1/4 by chance alone): **holds in part** (1 of 2 " \
+        "comparisons)" in claim
     # Ratio of means per seed: vanilla 0.02 / 0.035 -> +57%, 0.01 / 0.035 -> +29%; EGR +3%, +6%; ModDrop +14%, +0%
     assert "MAN/NoUseless vs vanilla: lower in 2 of 2 seeds (Ratio % per seed, EGR vs vanilla: +3 vs +57, +6 vs +29)" \
         ", p = 0.016 over 6 segments" in claim

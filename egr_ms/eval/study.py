@@ -224,7 +224,7 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
 def _suite1_claim(s1_records: list[dict]) -> str:
     """Claim 5: EGR's Suite 1 Ratio below each baseline's in every training seed and over segments, in the paper's
     Suite 1 cells (PAPER_SUITE1)."""
-    parts, wins, total = [], 0, 0
+    parts, wins, total, most_seeds = [], 0, 0, 0
     for kind, regime in PAPER_SUITE1:
         ratios = _suite1_seed_ratios(s1_records, kind, regime)
         if PROPOSED not in ratios:
@@ -235,16 +235,18 @@ def _suite1_claim(s1_records: list[dict]) -> str:
             if not seeds or test is None:
                 continue
             lower = sum(ratios[PROPOSED][k] < ratios[b][k] for k in seeds)
-            total += 1
+            total, most_seeds = total + 1, max(most_seeds, len(seeds))
             wins += lower == len(seeds) and test[0] < 0.05
             per = ", ".join(f"{ratios[PROPOSED][k]:+.0f} vs {ratios[b][k]:+.0f}" for k in seeds)
             parts.append(f"{kind}/{regime} vs {b}: lower in {lower} of {len(seeds)} seeds (Ratio % per seed, EGR vs "
                          f"{b}: {per}), p = {test[0]:.3f} over {test[1]} segments")
     ok = None if not total else (True if wins == total else (False if not wins else "partly"))
+    chance = (f"; with {most_seeds} seeds, lower in all {most_seeds} has probability 1/{2 ** most_seeds} by chance "
+              "alone" if most_seeds > 1 else "")
     return (f"5. *EGR lowers the action deviation under corruption* (Suite 1, the paper's Table 1: EGR's Ratio "
             f"below the baseline's in every training seed, and a one-sided Wilcoxon on seed-averaged per-segment "
-            f"Delta, {stats.EXACT_WILCOXON}, p < 0.05; with 3 seeds, lower in all 3 has probability 1/8 by chance "
-            f"alone): {_verdict(ok)}" + (f" ({wins} of {total} comparisons). " if total else ". ")
+            f"Delta, {stats.EXACT_WILCOXON}, p < 0.05{chance}): {_verdict(ok)}"
+            + (f" ({wins} of {total} comparisons). " if total else ". ")
             + ("; ".join(parts) or "no EGR Suite 1 records") + ".")
 
 
