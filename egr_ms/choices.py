@@ -1,8 +1,10 @@
-"""One "unknown X (did you mean Y?); choose from ..." error for every named choice (tasks, regimes, profiles ...)."""
+"""One "unknown X (did you mean Y?); choose from ..." error for every named choice (tasks, regimes, profiles ...),
+and one "NAME='x' is not a number" error for every number read from an environment variable."""
 
 from __future__ import annotations
 
 import difflib
+import os
 from collections.abc import Iterable
 
 
@@ -24,3 +26,23 @@ def check_choice(kind: str, value, choices: Iterable):
     if value not in choices:
         raise choice_error(kind, value, choices)
     return value
+
+
+def env_number(name: str, kind: type = float, default=None):
+    """The number (``kind``: ``int`` or ``float``) in environment variable ``name``; ``default`` when it is unset or
+    blank, an error naming the variable when it is not such a number.
+
+    >>> os.environ["EGR_DOCTEST_N"] = "two"
+    >>> env_number("EGR_DOCTEST_N", int)
+    Traceback (most recent call last):
+    ...
+    ValueError: environment variable EGR_DOCTEST_N='two' is not a whole number
+    """
+    raw = os.environ.get(name, "").strip()
+    if not raw:
+        return default
+    try:
+        return kind(raw)
+    except ValueError:
+        what = "a whole number" if kind is int else "a number"
+        raise ValueError(f"environment variable {name}={raw!r} is not {what}") from None

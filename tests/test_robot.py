@@ -254,12 +254,12 @@ def test_the_pad_backing_friction_control_reaches_physx_and_defaults_to_the_grip
 
 
 def test_a_numeric_control_that_is_not_a_number_is_refused_by_name(monkeypatch):
-    from egr_ms.envs.robot import env_float
+    from egr_ms.choices import env_number
 
     monkeypatch.setenv("EGR_PAD_FRICTION", "slippery")
     with pytest.raises(ValueError, match="EGR_PAD_FRICTION='slippery' is not a number"):
-        env_float("EGR_PAD_FRICTION", 2.0)
+        env_number("EGR_PAD_FRICTION", float, 2.0)
     monkeypatch.setenv("EGR_PAD_FRICTION", "0.3")
-    assert env_float("EGR_PAD_FRICTION", 2.0) == 0.3
+    assert env_number("EGR_PAD_FRICTION", float, 2.0) == 0.3
     monkeypatch.delenv("EGR_PAD_FRICTION")
-    assert env_float("EGR_PAD_FRICTION", 2.0) == 2.0
+    assert env_number("EGR_PAD_FRICTION", float, 2.0) == 2.0

@@ -14,8 +14,6 @@ optics presets.
 
 from __future__ import annotations
 
-import os
-
 import numpy as np
 import sapien
 import torch
@@ -32,6 +30,7 @@ from mani_skill.agents.registration import register_agent
 from mani_skill.sensors.camera import CameraConfig
 
 from egr_ms import sensors
+from egr_ms.choices import env_number
 from egr_ms.envs import robot_urdf as U
 from egr_ms.envs import room
 
@@ -47,27 +46,14 @@ BASE_VEL = (0.6, 0.6, 1.2)  # m/s, m/s, rad/s
 # commands (~0.01, 6 mm/s) into touch slides, whose demos hold the base still; the experts command either 0 or at
 # least 0.146, so a deadband under that changes no demo (results/diagnosis/README.md, section 14, measured it).
 BASE_DEADBAND_ENV = "EGR_BASE_DEADBAND"
-
-
-def env_float(name: str, default: float) -> float:
-    """The number in environment variable ``name``, ``default`` when unset; a clear error when not a number."""
-    raw = os.environ.get(name)
-    if raw is None or raw == "":
-        return default
-    try:
-        return float(raw)
-    except ValueError:
-        raise ValueError(f"environment variable {name}={raw!r} is not a number") from None
-
-
-BASE_DEADBAND = env_float(BASE_DEADBAND_ENV, 0.0)
+BASE_DEADBAND = env_number(BASE_DEADBAND_ENV, float, 0.0)
 GRIPPER_FRICTION = 2.0  # fingers and tactile pad: rubber-like, so thin objects do not slip out of a grasp
 # A control, off by default: another friction for the tactile pad's rigid backing, the only part of the pad PhysX
 # touches (the gel is rendered, not simulated; robot_urdf.PAD_INDENT). Why it exists: a policy that presses
 # deeper than the demos' 1.2 mm reaches the backing at 2 mm, and the slides that do so stall
 # (results/diagnosis/README.md, section 15)
 PAD_FRICTION_ENV = "EGR_PAD_FRICTION"
-PAD_FRICTION = env_float(PAD_FRICTION_ENV, GRIPPER_FRICTION)
+PAD_FRICTION = env_number(PAD_FRICTION_ENV, float, GRIPPER_FRICTION)
 TORSO_STEP = 0.02  # m per control step
 EE_STEP = 0.03  # m per control step
 JOINT_STEP = 0.1  # rad per control step

@@ -27,6 +27,8 @@ from pathlib import Path
 
 import torch
 
+from egr_ms.choices import env_number
+
 REGISTRY = Path(tempfile.gettempdir()) / "egr_ms_threads"
 
 
@@ -64,13 +66,9 @@ def usable_cores() -> int:
 
 
 def _env_int(name: str) -> int | None:
-    value = os.environ.get(name, "").strip()
-    if not value:
+    n = env_number(name, int)
+    if n is None:
         return None
-    try:
-        n = int(value)
-    except ValueError:
-        raise ValueError(f"{name}={value!r} is not a whole number") from None
     if n < 1:
         raise ValueError(f"{name} must be >= 1, got {n}")
     return n
