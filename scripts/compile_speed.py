@@ -1,7 +1,7 @@
 """Does ``torch.compile`` buy training steps on this CPU? Eager against compiled step times, in one process.
 
-The quick profile's policy and a synthetic batch (``egr_ms.train.speed``), one thread, AdamW. Each method is
-timed eagerly and with two compile targets:
+The quick profile's policy and a synthetic batch, one thread, AdamW (``egr_ms.train.speed.step_time``). Each
+method is timed eagerly and with two compile targets:
 - ``modules``: the image encoder and every transformer block's ``project`` / ``update`` (the GEMM-heavy parts;
   their shapes vary with the rows EGR's corruptions select, so ``dynamic=True``);
 - ``loss``: the whole training-loss function (one graph per input shape).
@@ -14,46 +14,11 @@ Usage: python scripts/compile_speed.py [--methods vanilla,egr] [--steps 12] [--w
 from __future__ import annotations
 
 import argparse
-import time
 
-import numpy as np
 import torch
 
-from egr_ms.methods import training_loss
-from egr_ms.objective import EGRConfig
-from egr_ms.policy import FlowPolicy
 from egr_ms.profiles import get_profile
-from egr_ms.train.speed import synthetic_batch
-
-TARGETS = ("eager", "modules", "loss")
-
-
-def step_times(method: str, target: str, steps: int, warmup: int) -> tuple[float, float]:
-    """(warm-up seconds, median step seconds) of ``method`` with the compile ``target``."""
-    cfg = get_profile("quick").train.policy
-    batch = synthetic_batch(cfg, 32)
-    torch.manual_seed(0)
-    model = FlowPolicy(cfg)
-    loss_fn = training_loss
-    if target == "modules":
-        model.encoder = torch.compile(model.encoder, dynamic=True)
-        for blk in [*model.backbone, *model.expert]:
-            blk.project = torch.compile(blk.project, dynamic=True)
-            blk.update = torch.compile(blk.update, dynamic=True)
-    elif target == "loss":
-        loss_fn = torch.compile(training_loss)
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4, betas=(0.9, 0.95))
-
-    def step(k: int) -> float:
-        t0 = time.perf_counter()
-        loss, _ = loss_fn(model, batch, method, EGRConfig(), torch.Generator().manual_seed(k))
-        opt.zero_grad()
-        loss.backward()
-        opt.step()
-        return time.perf_counter() - t0
-
-    warm = sum(step(k) for k in range(warmup))
-    return warm, float(np.median([step(warmup + k) for k in range(steps)]))
+from egr_ms.train.speed import COMPILE_TARGETS, step_time, synthetic_batch
 
 
 def main() -> None:
@@ -66,10 +31,12 @@ def main() -> None:
     print(f"{'method':<10} {'target':<8} {'warm-up s':>9} {'step s':>7} {'eager / this':>12}")
     # every eager timing first: inductor's compile workers keep running in the background after a compile and
     # would slow an eager step timed after it
+    cfg = get_profile("quick").train.policy
+    batch = synthetic_batch(cfg, 32)
     eager: dict[str, float] = {}
-    for target in TARGETS:
+    for target in COMPILE_TARGETS:
         for method in args.methods.split(","):
-            warm, t = step_times(method, target, args.steps, args.warmup)
+            warm, t = step_time(cfg, batch, method, steps=args.steps, warmup=args.warmup, compile_target=target)
             eager.setdefault(method, t)
             print(f"{method:<10} {target:<8} {warm:>9.1f} {t:>7.3f} {eager[method] / t:>11.2f}x", flush=True)
 

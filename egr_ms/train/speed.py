@@ -38,22 +38,42 @@ def synthetic_batch(cfg: PolicyConfig, batch: int, seed: int = 0) -> dict:
         gate=torch.ones(batch, dtype=torch.bool))
 
 
-def _step_time(cfg: PolicyConfig, batch: dict, method: str, estimator: str, steps: int) -> float:
+COMPILE_TARGETS = ("eager", "modules", "loss")
+
+
+def step_time(cfg: PolicyConfig, batch: dict, method: str, estimator: str = "is", steps: int = 10,
+              warmup: int = 2, compile_target: str = "eager") -> tuple[float, float]:
+    """(seconds of the ``warmup`` untimed steps, median seconds of the next ``steps``) of one optimizer step.
+
+    ``compile_target`` (``scripts/compile_speed.py``): "eager"; "modules", ``torch.compile`` of the image encoder
+    and every block's ``project`` / ``update`` (``dynamic=True``: EGR's corruptions select a varying number of
+    rows); "loss", of the whole training-loss function. Compilation happens in the warm-up steps.
+    """
     from egr_ms.objective import EGRConfig
 
     torch.manual_seed(0)
     model = FlowPolicy(cfg)
+    loss_fn = training_loss
+    if compile_target == "modules":
+        model.encoder = torch.compile(model.encoder, dynamic=True)
+        for blk in [*model.backbone, *model.expert]:
+            blk.project = torch.compile(blk.project, dynamic=True)
+            blk.update = torch.compile(blk.update, dynamic=True)
+    elif compile_target == "loss":
+        loss_fn = torch.compile(training_loss)
+    elif compile_target != "eager":
+        raise ValueError(f"unknown compile target {compile_target!r}; choose from {', '.join(COMPILE_TARGETS)}")
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, betas=(0.9, 0.95))
     egr = EGRConfig(estimator=estimator)
     times = []
-    for k in range(steps + 2):  # two warm-up steps
+    for k in range(warmup + steps):
         t0 = time.perf_counter()
-        loss, _ = training_loss(model, batch, method, egr, torch.Generator().manual_seed(k))
+        loss, _ = loss_fn(model, batch, method, egr, torch.Generator().manual_seed(k))
         opt.zero_grad()
         loss.backward()
         opt.step()
         times.append(time.perf_counter() - t0)
-    return float(np.median(times[2:]))
+    return float(sum(times[:warmup])), float(np.median(times[warmup:]))
 
 
 def _inference_times(cfg: PolicyConfig, methods: tuple[str, ...], repeats: int) -> dict[str, float]:
@@ -80,9 +100,9 @@ def bench_train(batch: int = 32, steps: int = 10, threads: int = 1) -> dict:
     torch.set_num_threads(threads)
     cfg = replace(get_profile("quick").train.policy)
     b = synthetic_batch(cfg, batch)
-    vanilla = _step_time(cfg, b, BASELINE, "is", steps)
-    egr = _step_time(cfg, b, PROPOSED, "is", steps)
-    full = _step_time(cfg, b, PROPOSED, "full", steps)
+    vanilla = step_time(cfg, b, BASELINE, "is", steps)[1]
+    egr = step_time(cfg, b, PROPOSED, "is", steps)[1]
+    full = step_time(cfg, b, PROPOSED, "full", steps)[1]
     inf = _inference_times(cfg, PAPER_METHODS, 5 * steps)  # keys: the paper's method names
     return dict(batch=batch, threads=threads, sensors=len(layout.SENSORS), vanilla_step_s=vanilla, egr_step_s=egr,
                 fullsum_step_s=full, egr_over_vanilla=egr / vanilla, fullsum_over_vanilla=full / vanilla,
