@@ -37,6 +37,7 @@ def env_number(name: str, kind: type = float, default=None):
     Traceback (most recent call last):
     ...
     ValueError: environment variable EGR_DOCTEST_N='two' is not a whole number
+    >>> del os.environ["EGR_DOCTEST_N"]
     """
     raw = os.environ.get(name, "").strip()
     if not raw:
