@@ -6,11 +6,11 @@ For each touch benchmark segment the policy drives from the segment's snapshot a
 the pad's speed and the commanded right-arm action. Printed per trial: success, the start and final
 ``pad_to_feature``, how far the pad slid along +y, the share of steps pressed on the surface, the mean commanded
 +y and z of the right arm while the feature is still ahead, whether the pad passed the feature, how far the base
-moved and turned (the demos hold it still), the mean commanded action, and the gel's mean indentation over the
-trial's second half (the scripted press holds 1.2 mm; at 2 mm the gel sits on its rigid backing, whose friction
-stalls a slide). These separate the ways a slide can fail: never sliding, lifting off (pressed share low),
-stalling (slid little, pressed deep), the base drifting the pad off its line, sliding past the feature, or
-stopping short.
+moved and turned (the demos hold it still), the mean commanded action, and the gel's mean press depth and median
+normal force over the trial's second half (the scripted press holds 1.2 mm, about 0.3 N on the compliant gel; at
+2 mm the gel sits on its rigid backing, and the force is the arm's push, whose friction stalls a slide). These
+separate the ways a slide can fail: never sliding, lifting off (pressed share low), stalling (slid little, pressed
+deep), the base drifting the pad off its line, sliding past the feature, or stopping short.
 
 Usage: python scripts/touch_diagnose.py --ckpt NAME=runs/quick/train/egr/policy.pt [--ckpt ...] [--out F.jsonl]
 """
@@ -85,6 +85,7 @@ def main() -> None:
                     track.append(dict(d=float(env.pad_to_feature()[0]), on=bool(env.pad_on_surface()[0]),
                                       speed=float(env.pad_speed()[0]), ahead=ahead,
                                       indent=float(env.SURFACE_TOP - env.agent.gel_centre()[0, 2]),
+                                      force=float(torch.linalg.norm(env.agent.gel_link.get_net_contact_forces()[0])),
                                       ay=float(a[layout.RIGHT_ARM][1]), az=float(a[layout.RIGHT_ARM][2]),
                                       action=a.tolist()))
                     if success or steps >= seg.budget:
@@ -102,7 +103,8 @@ def main() -> None:
                        base_moved=round(float(torch.linalg.norm(env.agent.base_pose[0, :2] - base0[:2])), 4),
                        base_turned=round(float(wrap_angle(env.agent.base_pose[0, 2] - base0[2]).abs()), 4),
                        action_mean=np.round(np.mean([t["action"] for t in track], 0), 4).tolist(),
-                       indent_mm=round(1000 * float(np.mean([t["indent"] for t in track[len(track) // 2:]])), 2))
+                       indent_mm=round(1000 * float(np.mean([t["indent"] for t in track[len(track) // 2:]])), 2),
+                       force_n=round(float(np.median([t["force"] for t in track[len(track) // 2:]])), 3))
             rows.append(row)
             print(json.dumps(row), flush=True)
     for name in dict.fromkeys(r["run"] for r in rows):
@@ -112,7 +114,8 @@ def main() -> None:
               f"{np.median([r['slid'] for r in rs]) * 100:.1f} cm; pressed {np.mean([r['pressed'] for r in rs]):.0%}"
               f" of steps; passed the feature in {sum(r['passed'] for r in rs)}; mean commanded +y / z while the "
               f"feature is ahead {ay:+.3f} / {az:+.3f}; indentation in the second half "
-              f"{np.median([r['indent_mm'] for r in rs]):.2f} mm (median); base moved "
+              f"{np.median([r['indent_mm'] for r in rs]):.2f} mm and normal force "
+              f"{np.median([r['force_n'] for r in rs]):.2f} N (medians); base moved "
               f"{np.median([r['base_moved'] for r in rs]) * 100:.1f} cm and turned "
               f"{np.median([r['base_turned'] for r in rs]):.3f} rad (median)")
     if args.out:

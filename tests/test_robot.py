@@ -240,26 +240,85 @@ def test_a_camera_with_an_existing_optics_preset_is_one_registry_line():
     assert run.returncode == 0 and run.stdout.strip().endswith("ok"), run.stderr[-2000:]
 
 
-def test_the_pad_backing_friction_control_reaches_physx_and_defaults_to_the_gripper_rubber(env):
-    """EGR_PAD_FRICTION (results/diagnosis section 15) sets the tactile pad's material only; unset, the pad keeps
-    the fingers' friction, so the demos and benchmark are those of the gripper material."""
+def test_the_gel_is_a_sprung_slab_that_the_policy_does_not_read_as_a_joint(env):
+    """The compliant pad: the gel slab is what PhysX touches (gripper rubber), it slides on a passive joint with the
+    spring of ``robot.GEL_STIFFNESS``, and the proprioception leaves that joint out (20 actuated joints)."""
     from egr_ms.envs import robot
+    from egr_ms.envs import robot_urdf as U
 
     agent = env.unwrapped.agent
-    pad = [c.physical_material for c in agent.tactile_link._objs[0].collision_shapes]
-    finger = [c.physical_material for c in agent.fingers["right"][0]._objs[0].collision_shapes]
-    assert robot.PAD_FRICTION == robot.GRIPPER_FRICTION  # the test run does not set the control
-    assert [(m.static_friction, m.dynamic_friction) for m in pad] == [(robot.PAD_FRICTION,) * 2]
-    assert [m.static_friction for m in finger] == [robot.GRIPPER_FRICTION]
+    gel = [c.physical_material for c in agent.gel_link._objs[0].collision_shapes]
+    assert [(m.static_friction, m.dynamic_friction) for m in gel] == [(robot.GRIPPER_FRICTION,) * 2]
+    assert agent.gel_link.name == U.GEL_LINK and not agent.tactile_link._objs[0].collision_shapes
+    joint = agent.robot.joints_map[U.GEL_JOINT]
+    assert float(joint.stiffness[0]) == robot.GEL_STIFFNESS and float(joint.damping[0]) == robot.GEL_DAMPING
+    assert joint.limits.flatten().tolist() == pytest.approx([-U.GEL_TRAVEL, 0.0])
+    obs, _ = env.reset(seed=0)
+    assert obs["agent"]["qpos"].shape[-1] == agent.robot.get_qpos().shape[-1] - 1 == 20
 
 
 def test_a_numeric_control_that_is_not_a_number_is_refused_by_name(monkeypatch):
     from egr_ms.choices import env_number
 
-    monkeypatch.setenv("EGR_PAD_FRICTION", "slippery")
-    with pytest.raises(ValueError, match="EGR_PAD_FRICTION='slippery' is not a number"):
-        env_number("EGR_PAD_FRICTION", float, 2.0)
-    monkeypatch.setenv("EGR_PAD_FRICTION", "0.3")
-    assert env_number("EGR_PAD_FRICTION", float, 2.0) == 0.3
-    monkeypatch.delenv("EGR_PAD_FRICTION")
-    assert env_number("EGR_PAD_FRICTION", float, 2.0) == 2.0
+    monkeypatch.setenv("EGR_BASE_DEADBAND", "wide")
+    with pytest.raises(ValueError, match="EGR_BASE_DEADBAND='wide' is not a number"):
+        env_number("EGR_BASE_DEADBAND", float, 0.0)
+    monkeypatch.setenv("EGR_BASE_DEADBAND", "0.05")
+    assert env_number("EGR_BASE_DEADBAND", float, 0.0) == 0.05
+    monkeypatch.delenv("EGR_BASE_DEADBAND")
+    assert env_number("EGR_BASE_DEADBAND", float, 0.0) == 0.0
+
+
+def _press(env, depths_mm):
+    """Servo the pad onto the flat probe at each commanded depth; (reached depth, compression, force, image
+    indentation) per depth, in mm and N."""
+    from egr_ms.envs import tactile
+
+    u = env.unwrapped
+    env.reset(seed=0)
+    face = torch.tensor(u.probe_pose("flat").p, dtype=torch.float32)
+    servo_pad(u, face + torch.tensor([0, 0, 0.01]), steps=25)
+    pad = u.scene.sensors[layout.TACTILE]
+    out = []
+    for d in depths_mm:
+        servo_pad(u, face - torch.tensor([0, 0, d / 1000]), steps=20)
+        (position,) = pad.camera_sensor.camera.get_picture(["Position"])
+        h = tactile.indentation(-position[0, ..., 2], pad.tactile_config)
+        out.append((1000 * float(face[2] - u.agent.gel_centre()[0, 2]), 1000 * float(u.agent.gel_compression()[0]),
+                    float(torch.linalg.norm(u.agent.gel_link.get_net_contact_forces()[0])),
+                    1000 * float(h[h > 0].mean()) if (h > 0).any() else 0.0))
+    return out
+
+
+def test_the_compliant_gel_pushes_back_in_proportion_to_its_press_and_shows_it(env):
+    """Force grows smoothly with depth (no force-free travel, no jump) until the backing, the gel's compression is
+    the depth, and the tactile image's indentation is the compression; the rigid pad it replaced has no force until
+    its backing and a jump there (scripts/pad_press.py writes the whole curve)."""
+    from egr_ms.envs import robot
+    from egr_ms.envs.robot_urdf import RIGID_PAD_UID
+
+    rows = _press(env, [0.5, 1.0, 1.5])
+    forces = [f for _, _, f, _ in rows]
+    assert 0 < forces[0] < forces[1] < forces[2] < robot.GEL_STIFFNESS * 0.002, forces
+    ratio = [f / (c / 1000) for _, c, f, _ in rows]  # N/m: the same stiffness at every depth
+    assert max(ratio) / min(ratio) < 1.1, ratio
+    for reached, compression, _, image in rows:
+        assert abs(compression - reached) < 0.1 and abs(image - compression) < 0.1, rows
+    rigid = gym.make("EGR-SensorCheck-v0", robot_uids=RIGID_PAD_UID)
+    try:
+        (_, c1, f1, i1), (_, _, f3, _) = _press(rigid, [1.0, 2.5])
+        assert c1 == 0 and f1 == 0 and i1 > 0.8 and f3 > 5 * forces[2], (c1, f1, i1, f3)
+    finally:
+        rigid.close()
+
+
+def test_a_snapshot_of_another_robot_is_refused_by_name():
+    from egr_ms.envs import check_state_shapes
+
+    current = {"articulations": {"egr_bimanual": torch.zeros(1, 55)}, "actors": {"box": torch.zeros(1, 13)}}
+    check_state_shapes({"articulations": {"egr_bimanual": torch.ones(1, 55)}}, current, "the snapshot")
+    with pytest.raises(ValueError, match="the snapshot has /articulations/egr_bimanual of shape \\(53,\\), this "
+                                         "env's is \\(55,\\).*rebuild the benchmark"):
+        check_state_shapes({"articulations": {"egr_bimanual": torch.ones(1, 53)}}, current, "the snapshot")
+    with pytest.raises(ValueError, match="'/actors/ball', which this env's state lacks"):
+        check_state_shapes({"actors": {"ball": torch.ones(1, 13)}}, current, "the snapshot")

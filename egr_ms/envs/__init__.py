@@ -43,9 +43,27 @@ def restore(env, seg) -> dict:
     ``demos.benchmark.BenchmarkSegment``: its ``seed`` and ``state()`` snapshot); returns its observation. The
     reset rebuilds the scene (``fresh_reset``)."""
     fresh_reset(env, seg.seed)
-    env.set_state_dict(state_tensors(seg.state(), env.num_envs))
+    state = state_tensors(seg.state(), env.num_envs)
+    check_state_shapes(state, env.get_state_dict(), f"the snapshot of segment {seg.id}")
+    env.set_state_dict(state)
     return env.get_obs()
 
 
-__all__ = ["TASK_IDS", "TASKS", "TOUCH_TASK_IDS", "SCENE_IDS", "check_task_id", "fresh_reset", "restore",
-           "segment_kind", "state_tensors"]
+def check_state_shapes(saved: dict, current: dict, what: str, path: str = "") -> None:
+    """Raise a ValueError naming the entry where ``saved`` (a state dict) does not fit this env's ``current`` one:
+    a snapshot of another robot or scene (say, a benchmark built before the robot changed)."""
+    for key, value in saved.items():
+        name = f"{path}/{key}"
+        if key not in current:
+            raise ValueError(f"{what} has {name!r}, which this env's state lacks: it was saved from another scene; "
+                             "rebuild the benchmark (python -m egr_ms.collect curate)")
+        if isinstance(value, dict):
+            check_state_shapes(value, current[key], what, name)
+        elif tuple(value.shape[1:]) != tuple(current[key].shape[1:]):
+            raise ValueError(f"{what} has {name} of shape {tuple(value.shape[1:])}, this env's is "
+                             f"{tuple(current[key].shape[1:])}: it was saved from another robot or scene; rebuild "
+                             "the benchmark (python -m egr_ms.collect curate)")
+
+
+__all__ = ["TASK_IDS", "TASKS", "TOUCH_TASK_IDS", "SCENE_IDS", "check_state_shapes", "check_task_id", "fresh_reset",
+           "restore", "segment_kind", "state_tensors"]

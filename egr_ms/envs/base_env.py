@@ -23,7 +23,7 @@ from egr_ms import layout
 from egr_ms.choices import choice_error
 from egr_ms.envs import tactile
 from egr_ms.envs.robot import CONTROL_MODES, MobileBimanual
-from egr_ms.envs.robot_urdf import ROBOT_UID
+from egr_ms.envs.robot_urdf import ROBOT_UID, ROBOT_UIDS
 from egr_ms.envs.tactile_pad import TactilePad
 
 CAMERA_FIELDS = ("width", "height", "fov", "near", "far", "pose", "shader_pack")
@@ -60,7 +60,7 @@ def as_batch(value, like: torch.Tensor) -> torch.Tensor:
 class BimanualEnv(BaseEnv):
     """Base env: the mobile bimanual robot on a floor; tasks add their scene on top."""
 
-    SUPPORTED_ROBOTS = [ROBOT_UID]
+    SUPPORTED_ROBOTS = list(ROBOT_UIDS)
     SUPPORTED_REWARD_MODES = ("sparse", "none")
     SUPPORTED_OBS_MODES = ("state", "state_dict", "rgb+segmentation", "rgb", "none", "sensor_data")
     agent: MobileBimanual

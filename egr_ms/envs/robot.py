@@ -48,12 +48,12 @@ BASE_VEL = (0.6, 0.6, 1.2)  # m/s, m/s, rad/s
 BASE_DEADBAND_ENV = "EGR_BASE_DEADBAND"
 BASE_DEADBAND = env_number(BASE_DEADBAND_ENV, float, 0.0)
 GRIPPER_FRICTION = 2.0  # fingers and tactile pad: rubber-like, so thin objects do not slip out of a grasp
-# A control, off by default: another friction for the tactile pad's rigid backing, the only part of the pad PhysX
-# touches (the gel is rendered, not simulated; robot_urdf.PAD_INDENT). Why it exists: a policy that presses
-# deeper than the demos' 1.2 mm reaches the backing at 2 mm, and the slides that do so stall
-# (results/diagnosis/README.md, section 15)
-PAD_FRICTION_ENV = "EGR_PAD_FRICTION"
-PAD_FRICTION = env_number(PAD_FRICTION_ENV, float, GRIPPER_FRICTION)
+# The compliant gel (robot_urdf._tactile_pad): a passive spring-damper on the slab's slide along the pad normal. The
+# stiffness sets the force a press of a given depth makes; the damping, a little over critical for the slab's mass
+# (2 sqrt(k m) = 3.5 N s/m), keeps the slab from ringing at the 100 Hz physics. Chosen from the press curve and the
+# slide's robustness to a press bias (results/touch_pad/README.md).
+GEL_STIFFNESS = 300.0  # N/m (0.3 N per mm of press)
+GEL_DAMPING = 5.0  # N s/m
 TORSO_STEP = 0.02  # m per control step
 EE_STEP = 0.03  # m per control step
 JOINT_STEP = 0.1  # rad per control step
@@ -145,16 +145,16 @@ class MobileBimanual(BaseAgent):
     disable_self_collisions = True
     urdf_config = dict(
         _materials=dict(gripper=dict(static_friction=GRIPPER_FRICTION, dynamic_friction=GRIPPER_FRICTION,
-                                     restitution=0.0),
-                        pad=dict(static_friction=PAD_FRICTION, dynamic_friction=PAD_FRICTION, restitution=0.0)),
+                                     restitution=0.0)),
         link={
             f"{s}_finger{k}": dict(material="gripper", patch_radius=0.05, min_patch_radius=0.05)
             for s in U.SIDES for k in (1, 2)
-        } | {U.TACTILE_LINK: dict(material="pad", patch_radius=0.05, min_patch_radius=0.05)},
+        } | {U.GEL_LINK: dict(material="gripper", patch_radius=0.05, min_patch_radius=0.05)},
     )
+    compliant_pad = True
 
     def __init__(self, *args, **kwargs):
-        paths = U.write_urdfs()
+        paths = U.write_urdfs(compliant_pad=self.compliant_pad)
         self.urdf_path = str(paths["robot"])
         self._ik_urdfs = {"left": str(paths["left"]), "right": str(paths["right"])}
         super().__init__(*args, **kwargs)
@@ -203,10 +203,19 @@ class MobileBimanual(BaseAgent):
         self.tcp = {s: self.robot.links_map[U.tcp_link(s)] for s in U.SIDES}
         self.torso = self.robot.links_map[U.TORSO_LINK]
         self.base_link = self.robot.links_map["base_link"]
-        self.tactile_link = self.robot.links_map[U.TACTILE_LINK]
+        self.tactile_link = self.robot.links_map[U.TACTILE_LINK]  # the pad camera's mount
+        # what PhysX touches of the pad: the sprung gel slab, or the rigid pad's own box
+        self.gel_link = self.robot.links_map[U.GEL_LINK if self.compliant_pad else U.TACTILE_LINK]
+        if self.compliant_pad:
+            gel = self.robot.joints_map[U.GEL_JOINT]
+            gel.set_drive_properties(stiffness=GEL_STIFFNESS, damping=GEL_DAMPING)
+            gel.set_drive_target(torch.zeros(self.scene.num_envs, 1, device=self.device))
         self.fingers = {s: [self.robot.links_map[f"{s}_finger{k}"] for k in (1, 2)] for s in U.SIDES}
         names = [j.name for j in self.robot.active_joints]
         self._qidx = {n: i for i, n in enumerate(names)}
+        # the actuated joints: the proprioception a policy sees leaves the passive gel slide out (the gel's
+        # compression is what the tactile image shows, not a joint reading)
+        self._actuated = [i for i, n in enumerate(names) if n != U.GEL_JOINT]
 
     # ------------------------------------------------------------------ state
     def joint_index(self, name: str) -> int:
@@ -277,8 +286,15 @@ class MobileBimanual(BaseAgent):
         pose = self.tactile_link.pose
         return pose.p + U.PAD_DEPTH * room.quat_x_axis(pose.q)
 
+    def gel_compression(self) -> torch.Tensor:
+        """(B,) how far the gel surface is pushed in (m): the sprung slab's travel; 0 on the rigid pad."""
+        if not self.compliant_pad:
+            return torch.zeros(self.scene.num_envs, device=self.device)
+        return -self.robot.get_qpos()[:, self._qidx[U.GEL_JOINT]]
+
     def get_proprioception(self):
         obs = super().get_proprioception()
+        obs["qpos"], obs["qvel"] = obs["qpos"][:, self._actuated], obs["qvel"][:, self._actuated]
         obs["base_pose"] = self.base_pose
         obs["gripper_width"] = self.gripper_width()
         for side in U.SIDES:
@@ -287,7 +303,7 @@ class MobileBimanual(BaseAgent):
 
     def is_touching(self, side: str, actor, min_force: float = 1e-3) -> torch.Tensor:
         """(B,) bool: a finger (or, on the right, the tactile pad) of ``side`` touches ``actor``."""
-        links = self.fingers[side] + ([self.tactile_link] if side == "right" else [])
+        links = self.fingers[side] + ([self.gel_link] if side == "right" else [])
         return torch.stack([self._force(link, actor) for link in links], 0).amax(0) > min_force
 
     def _force(self, link, actor) -> torch.Tensor:
@@ -298,7 +314,7 @@ class MobileBimanual(BaseAgent):
         On the right, the tactile pad at finger1's tip counts as part of that jaw."""
         f1, f2 = (self._force(f, actor) for f in self.fingers[side])
         if side == "right":
-            f1 = torch.maximum(f1, self._force(self.tactile_link, actor))
+            f1 = torch.maximum(f1, self._force(self.gel_link, actor))
         return (f1 >= min_force) & (f2 >= min_force)
 
     def is_static(self, threshold: float = 0.2) -> torch.Tensor:
@@ -306,5 +322,15 @@ class MobileBimanual(BaseAgent):
         return torch.max(torch.abs(qvel), 1)[0] <= threshold
 
 
+@register_agent()
+class MobileBimanualRigidPad(MobileBimanual):
+    """The robot with the rigid tactile pad it had before the compliant gel: a control for the pad's physics
+    (``scripts/touch_bias.py``), not a benchmark robot."""
 
-
+    uid = U.RIGID_PAD_UID
+    compliant_pad = False
+    urdf_config = dict(
+        _materials=MobileBimanual.urdf_config["_materials"],
+        link={k: v for k, v in MobileBimanual.urdf_config["link"].items() if k != U.GEL_LINK}
+        | {U.TACTILE_LINK: dict(material="gripper", patch_radius=0.05, min_patch_radius=0.05)},
+    )

@@ -3,7 +3,8 @@
 An R1-like layout: a holonomic base (virtual x / y / yaw joints, as ManiSkill's Fetch does it), a torso
 lift, a head camera mount, and two 6-DoF arms (yaw, pitch, pitch, roll, pitch, roll) with parallel-jaw
 grippers. The right gripper's first finger carries a tactile pad at its tip that faces along the approach
-axis, so the pad can be pressed on and slid along a surface with end-effector position control alone.
+axis, so the pad can be pressed on and slid along a surface with end-effector position control alone. The pad's
+gel is compliant: a slab on a sprung slide along the pad normal (``_tactile_pad``).
 
 No simulator import: the module only writes XML. ``write_urdfs()`` puts the full robot and one IK chain per
 arm (rooted at the torso, the frame the arm controllers act in) into a cache folder.
@@ -24,7 +25,9 @@ from pathlib import Path
 from egr_ms import sensors
 from egr_ms.fileio import atomic_path
 
-ROBOT_UID = "egr_bimanual"
+ROBOT_UID = "egr_bimanual"  # the robot, with the compliant tactile pad
+RIGID_PAD_UID = "egr_bimanual_rigid_pad"  # the same robot with the rigid pad it had before (a control)
+ROBOT_UIDS = (ROBOT_UID, RIGID_PAD_UID)
 
 # --- dimensions -------------------------------------------------------------------------------------- #
 BASE_SIZE = (0.50, 0.42, 0.22)  # base box; its bottom floats 1 cm above the floor (the base is driven)
@@ -49,7 +52,11 @@ HEAD_PITCH = 0.70  # rad, head camera pitched down
 # Tactile pad at the fingertip of the right gripper's first finger.
 PAD_HALF = 0.011  # half side of the square gel
 PAD_DEPTH = 0.012  # from the camera plane (pad back) to the gel's outer surface
-PAD_INDENT = 0.002  # the rigid collision surface sits this far behind the gel surface
+GEL_TRAVEL = 0.002  # how far the gel surface can be pushed in before it meets the pad's rigid backing
+GEL_THICKNESS = 0.003  # the compliant pad's gel slab (collision only: the housing's box is what cameras see)
+GEL_MASS = 0.01  # kg
+GEL_JOINT = "right_tactile_gel_joint"  # the gel slab's sprung slide along the pad normal (no actuator)
+GEL_LINK = "right_tactile_gel"
 PAD_BACK_X = FINGER_LEN  # pad starts at the finger's tip (finger link frame)
 FINGER_HALF_WIDTH = 0.006  # finger box half extent along the closing direction
 # The pad is wider than the finger: shift it outward so its inner face is flush with the finger's and a
@@ -151,7 +158,7 @@ def _materials() -> str:
 
 
 # --- robot parts ------------------------------------------------------------------------------------- #
-def _arm(side: str, parent: str, shoulder_xyz: tuple) -> list[str]:
+def _arm(side: str, parent: str, shoulder_xyz: tuple, compliant_pad: bool = True) -> list[str]:
     """Links and joints of one arm from the torso to the fingertips."""
     j = arm_joint_names(side)
     lim = [(-2.9, 2.9), (-2.0, 2.2), (-0.3, 2.8), (-3.0, 3.0), (-2.2, 2.2), (-3.0, 3.0)]
@@ -196,29 +203,45 @@ def _arm(side: str, parent: str, shoulder_xyz: tuple) -> list[str]:
         out.append(_joint(f"{name}_joint", "prismatic", hand_link(side), name, (finger_x, 0, 0),
                           axis=(0, sign, 0), limits=FINGER_RANGE))
     if side == "right":
-        out += _tactile_pad(f"{p}finger1")
+        out += _tactile_pad(f"{p}finger1", compliant_pad)
     return out
 
 
-def _tactile_pad(finger: str) -> list[str]:
+def _tactile_pad(finger: str, compliant: bool = True) -> list[str]:
     """The gel pad at the fingertip. Its camera sits at the pad's back plane and looks along +x.
 
-    The visual box fills the pad so other cameras see it; the pad camera's near plane clips the box's back
-    face, and its front face (the undeformed gel surface) reads as zero indentation. The collision box ends
-    ``PAD_INDENT`` behind the gel surface, so a pressed object enters the gel by up to that much.
+    The housing's visual box fills the pad so other cameras see it; the pad camera's near plane clips the box's
+    back face, and its front face (the undeformed gel surface) reads as zero indentation.
+
+    Compliant (the robot): the gel is a slab whose outer face is the gel surface, on a prismatic joint along the
+    pad normal. The joint has a spring and a damper (``robot.GEL_STIFFNESS``, ``GEL_DAMPING``) and no actuator,
+    so a press pushes the slab in until the spring balances it; the joint's limit ``GEL_TRAVEL`` in is the rigid
+    backing. The slab has no visual: the pad camera sees the pressed object itself, as far in as the slab was
+    pushed, so the tactile image's indentation is the gel's compression.
+
+    Rigid (``RIGID_PAD_UID``, the pad before): one fixed box whose collision ends ``GEL_TRAVEL`` behind the gel
+    surface, so a pressed object enters the rendered gel freely, without any force, until it meets the backing.
     """
     vis = Shape("box", (PAD_DEPTH, 2 * PAD_HALF, 2 * PAD_HALF), (PAD_DEPTH / 2, 0, 0), color="pad")
-    col_len = PAD_DEPTH - PAD_INDENT
-    col = Shape("box", (col_len, 2 * PAD_HALF, 2 * PAD_HALF), (col_len / 2, 0, 0))
+    mount = _joint("right_tactile_joint", "fixed", finger, TACTILE_LINK, (PAD_BACK_X, PAD_Y, 0.0))
+    if not compliant:
+        col_len = PAD_DEPTH - GEL_TRAVEL
+        col = Shape("box", (col_len, 2 * PAD_HALF, 2 * PAD_HALF), (col_len / 2, 0, 0))
+        return [_link(TACTILE_LINK, [vis], [col], 0.05), mount]
+    slab = Shape("box", (GEL_THICKNESS, 2 * PAD_HALF, 2 * PAD_HALF), (PAD_DEPTH - GEL_THICKNESS / 2, 0, 0))
     return [
-        _link(TACTILE_LINK, [vis], [col], 0.05),
-        _joint("right_tactile_joint", "fixed", finger, TACTILE_LINK, (PAD_BACK_X, PAD_Y, 0.0)),
+        _link(TACTILE_LINK, [vis], [], 0.05 - GEL_MASS),
+        mount,
+        _link(GEL_LINK, [], [slab], GEL_MASS),
+        # q <= 0: the slab pushed in by -q; at q = -GEL_TRAVEL it sits on the backing
+        _joint(GEL_JOINT, "prismatic", TACTILE_LINK, GEL_LINK, axis=(1, 0, 0), limits=(-GEL_TRAVEL, 0.0)),
     ]
 
 
-def robot_urdf() -> str:
+def robot_urdf(compliant_pad: bool = True) -> str:
     """The full robot: virtual base joints, base, torso, head mount and both arms."""
-    parts = ['<?xml version="1.0"?>', f'<robot name="{ROBOT_UID}">', _materials()]
+    uid = ROBOT_UID if compliant_pad else RIGID_PAD_UID
+    parts = ['<?xml version="1.0"?>', f'<robot name="{uid}">', _materials()]
     parts += [
         _link("root", [], [], 0.1),
         _link("root_x_link", [], [], 0.1),
@@ -245,30 +268,33 @@ def robot_urdf() -> str:
         _joint("head_camera_joint", "fixed", "head_link", HEAD_CAMERA_LINK, (0.08, 0, 0), (0, HEAD_PITCH, 0)),
     ]
     for side, y in (("left", SHOULDER_Y), ("right", -SHOULDER_Y)):
-        parts += _arm(side, TORSO_LINK, (SHOULDER_X, y, SHOULDER_Z - TORSO_Z))
+        parts += _arm(side, TORSO_LINK, (SHOULDER_X, y, SHOULDER_Z - TORSO_Z), compliant_pad)
     parts.append("</robot>")
     return "\n".join(parts)
 
 
-def arm_ik_urdf(side: str) -> str:
+def arm_ik_urdf(side: str, compliant_pad: bool = True) -> str:
     """One arm's kinematic chain rooted at the torso link, for the end-effector controllers' IK."""
     y = SHOULDER_Y if side == "left" else -SHOULDER_Y
-    parts = ['<?xml version="1.0"?>', f'<robot name="{ROBOT_UID}_{side}_arm">', _materials(),
+    uid = ROBOT_UID if compliant_pad else RIGID_PAD_UID
+    parts = ['<?xml version="1.0"?>', f'<robot name="{uid}_{side}_arm">', _materials(),
              _link(TORSO_LINK, [], [], 5.0)]
-    parts += _arm(side, TORSO_LINK, (SHOULDER_X, y, SHOULDER_Z - TORSO_Z))
+    parts += _arm(side, TORSO_LINK, (SHOULDER_X, y, SHOULDER_Z - TORSO_Z), compliant_pad)
     parts.append("</robot>")
     return "\n".join(parts)
 
 
-def write_urdfs(folder: str | os.PathLike | None = None) -> dict[str, Path]:
+def write_urdfs(folder: str | os.PathLike | None = None, compliant_pad: bool = True) -> dict[str, Path]:
     """Write the robot and the two IK chains (content-addressed, atomically); return their paths."""
-    texts = {"robot": robot_urdf(), "left": arm_ik_urdf("left"), "right": arm_ik_urdf("right")}
+    texts = {"robot": robot_urdf(compliant_pad), "left": arm_ik_urdf("left", compliant_pad),
+             "right": arm_ik_urdf("right", compliant_pad)}
+    uid = ROBOT_UID if compliant_pad else RIGID_PAD_UID
     digest = hashlib.sha1("".join(texts.values()).encode()).hexdigest()[:12]
     root = Path(folder) if folder else Path(tempfile.gettempdir()) / f"egr_ms_urdf_{digest}"
     root.mkdir(parents=True, exist_ok=True)
     paths = {}
     for key, text in texts.items():
-        path = root / f"{ROBOT_UID}_{key}.urdf"
+        path = root / f"{uid}_{key}.urdf"
         if not path.exists() or path.read_text() != text:
             with atomic_path(path) as tmp:
                 tmp.write_text(text)

@@ -27,7 +27,7 @@ from egr_ms.envs import robot_urdf as U
 @dataclass(frozen=True)
 class TactileConfig:
     gel_depth: float = U.PAD_DEPTH  # camera to undeformed gel surface (m)
-    max_indent: float = U.PAD_INDENT  # the gel's travel before the rigid backing (m)
+    max_indent: float = U.GEL_TRAVEL  # the gel's travel before the rigid backing (m)
     pad_width: float = 2 * 0.95 * U.PAD_HALF  # width seen by the camera at the gel surface (m)
     blur_sigma_px: float = 1.0  # elastomer spreading, in pixels
     light_elevation: float = math.radians(30.0)

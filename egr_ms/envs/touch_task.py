@@ -23,8 +23,9 @@ ASSETS = Path(__file__).parent / "assets"  # shipped reference signatures, one .
 PAD_REST_Y = -(U.SHOULDER_Y - U.FINGER_RANGE[1]) + U.PAD_Y  # the right pad's y at rest, robot at the origin
 CONTACT_INDENT = tactile.DEFAULT.contact_fraction * tactile.DEFAULT.max_indent  # the sensor's contact threshold
 # The scripted presses hold the gel this far into the surface: past the contact threshold (0.6 mm) and short
-# of the rigid backing (2 mm), so the pad slides without friction (pressed on its backing, the friction of the
-# gripper material twists the wrist).
+# of the rigid backing (2 mm). On the compliant gel that is about 0.27 N of normal force, whose friction the arm
+# overcomes without dragging the base far (results/touch_pad/README.md); a press that reaches the backing is the
+# arm's push, many newtons, whose friction stalls the slide and twists the wrist.
 PRESS = 0.0012
 
 

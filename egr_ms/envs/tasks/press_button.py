@@ -77,7 +77,7 @@ class PressButtonEnv(SegmentedTask):
 
     def _touching(self) -> torch.Tensor:
         """(B,) the active arm touches the button: the left arm with a finger, the right arm with its pad."""
-        pad = torch.linalg.norm(self.scene.get_pairwise_contact_forces(self.agent.tactile_link, self.button), dim=-1)
+        pad = torch.linalg.norm(self.scene.get_pairwise_contact_forces(self.agent.gel_link, self.button), dim=-1)
         return torch.where(self.active_arm == ARMS.index("right"), pad > 1e-3,
                            self.agent.is_touching("left", self.button))
 
