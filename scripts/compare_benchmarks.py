@@ -2,8 +2,8 @@
 
 A segment keeps its labels when both benchmarks keep it (same id) with the same start frame, length, budget,
 useful / useless sensors and regimes and its mean evidence within 0.005 per sensor; its ground-truth actions
-(Suite 1's chunks, from ``snapshots.h5``) are compared apart: the largest difference of a normalised action
-component over the segment. Prints a markdown table and the segments whose labels differ.
+(from ``snapshots.h5``) are compared apart: the largest difference of a normalised action component over the
+segment's own frames. Prints a markdown table and the segments whose labels differ.
 
 Usage: python scripts/compare_benchmarks.py OLD_FOLDER NEW_FOLDER
 """
@@ -27,11 +27,11 @@ def differences(old, new) -> list[str]:
 
 
 def action_change(old, new) -> float | None:
-    """Largest |difference| of a normalised action component between the two segments' actions (None: their
-    lengths differ)."""
-    if old.actions.shape != new.actions.shape:
+    """Largest |difference| of a normalised action component between the two segments' actions over the segment's
+    own frames (the snapshot also holds the episode's later actions, for the chunks); None: lengths differ."""
+    if old.length != new.length:
         return None
-    return float(np.abs(old.actions - new.actions).max())
+    return float(np.abs(old.actions[: old.length] - new.actions[: new.length]).max())
 
 
 def main() -> None:

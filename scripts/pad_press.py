@@ -28,28 +28,11 @@ DEPTHS_MM = np.round(np.arange(0.0, 3.51, 0.25), 2)
 def press_curve(robot: str) -> list[dict]:
     import gymnasium as gym
 
-    from egr_ms import layout
-    from egr_ms.envs import tactile
-    from egr_ms.envs.scripted import servo_pad
+    from egr_ms.envs.scripted import press_flat_face
 
     env = gym.make("EGR-SensorCheck-v0", obs_mode="rgb+segmentation", robot_uids=robot)
-    u = env.unwrapped
     env.reset(seed=0)
-    face = torch.tensor(u.probe_pose("flat").p, dtype=torch.float32)
-    servo_pad(u, face + torch.tensor([0, 0, 0.01]), steps=25)
-    pad = u.scene.sensors[layout.TACTILE]
-    rows = []
-    for d in DEPTHS_MM:
-        servo_pad(u, face - torch.tensor([0, 0, d / 1000]), steps=20)
-        (position,) = pad.camera_sensor.camera.get_picture(["Position"])
-        h = tactile.indentation(-position[0, ..., 2], pad.tactile_config)
-        pressed = h > 0
-        rows.append(dict(robot=robot, commanded_mm=float(d),
-                         surface_depth_mm=1000 * float(face[2] - u.agent.gel_centre()[0, 2]),
-                         compression_mm=1000 * float(u.agent.gel_compression()[0]),
-                         force_n=float(torch.linalg.norm(u.agent.gel_link.get_net_contact_forces()[0])),
-                         image_indent_mm=1000 * float(h[pressed].mean()) if pressed.any() else 0.0,
-                         pressed_fraction=float(pressed.float().mean())))
+    rows = [dict(robot=robot, **r) for r in press_flat_face(env.unwrapped, DEPTHS_MM)]
     env.close()
     return rows
 

@@ -350,7 +350,7 @@ def test_dart_noise_perturbs_the_executed_actions_and_keeps_the_experts_labels(d
         u.set_state_dict(state_tensors(first_state))
         for a in executed[:40]:
             u.step(torch.as_tensor(a)[None])
-        assert np.allclose(u.agent.robot.get_qpos()[0].numpy(), qpos[40], atol=1e-3)
+        assert np.allclose(u.agent.get_proprioception()["qpos"][0].numpy(), qpos[40], atol=1e-3)
     finally:
         env.close()
     with pytest.raises(tj.TrajectoryError, match="action noise"):

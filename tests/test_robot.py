@@ -8,7 +8,7 @@ import torch
 import egr_ms.envs  # noqa: F401
 from egr_ms import layout, sensors
 from egr_ms.envs.robot_urdf import TORSO_JOINT, arm_joint_names
-from egr_ms.envs.scripted import servo_pad
+from egr_ms.envs.scripted import press_flat_face, servo_pad
 from egr_ms.envs.touch_task import PRESS
 
 
@@ -270,24 +270,10 @@ def test_a_numeric_control_that_is_not_a_number_is_refused_by_name(monkeypatch):
 
 
 def _press(env, depths_mm):
-    """Servo the pad onto the flat probe at each commanded depth; (reached depth, compression, force, image
-    indentation) per depth, in mm and N."""
-    from egr_ms.envs import tactile
-
-    u = env.unwrapped
+    """(reached depth, compression, force, image indentation) per commanded depth on the flat probe (mm, N)."""
     env.reset(seed=0)
-    face = torch.tensor(u.probe_pose("flat").p, dtype=torch.float32)
-    servo_pad(u, face + torch.tensor([0, 0, 0.01]), steps=25)
-    pad = u.scene.sensors[layout.TACTILE]
-    out = []
-    for d in depths_mm:
-        servo_pad(u, face - torch.tensor([0, 0, d / 1000]), steps=20)
-        (position,) = pad.camera_sensor.camera.get_picture(["Position"])
-        h = tactile.indentation(-position[0, ..., 2], pad.tactile_config)
-        out.append((1000 * float(face[2] - u.agent.gel_centre()[0, 2]), 1000 * float(u.agent.gel_compression()[0]),
-                    float(torch.linalg.norm(u.agent.gel_link.get_net_contact_forces()[0])),
-                    1000 * float(h[h > 0].mean()) if (h > 0).any() else 0.0))
-    return out
+    return [(r["surface_depth_mm"], r["compression_mm"], r["force_n"], r["image_indent_mm"])
+            for r in press_flat_face(env.unwrapped, depths_mm)]
 
 
 def test_the_compliant_gel_pushes_back_in_proportion_to_its_press_and_shows_it(env):

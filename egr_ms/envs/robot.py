@@ -209,7 +209,8 @@ class MobileBimanual(BaseAgent):
         if self.compliant_pad:
             gel = self.robot.joints_map[U.GEL_JOINT]
             gel.set_drive_properties(stiffness=GEL_STIFFNESS, damping=GEL_DAMPING)
-            gel.set_drive_target(torch.zeros(self.scene.num_envs, 1, device=self.device))
+            if not self.scene.gpu_sim_enabled:  # on physx_cuda the buffers come later; PhysX's default target is 0
+                gel.set_drive_target(torch.zeros(1, device=self.device))  # the slab out, at the gel surface
         self.fingers = {s: [self.robot.links_map[f"{s}_finger{k}"] for k in (1, 2)] for s in U.SIDES}
         names = [j.name for j in self.robot.active_joints]
         self._qidx = {n: i for i, n in enumerate(names)}

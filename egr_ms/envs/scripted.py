@@ -34,3 +34,32 @@ def servo_pad(env, target: torch.Tensor, steps: int) -> tuple[dict, dict]:
 def servo_tcp(env, side: str, target: torch.Tensor, steps: int) -> tuple[dict, dict]:
     """Drive the tool centre of arm ``side`` to ``target`` ((B, 3) or (3,) world xyz); grippers open."""
     return _servo(env, side, lambda: env.agent.tcp[side].pose.p, target, steps)
+
+
+def press_flat_face(env, depths_mm) -> list[dict]:
+    """Press the pad on the flat probe of ``env`` (unwrapped EGR-SensorCheck-v0, after a reset) at each commanded
+    depth (mm, of the undeformed gel surface below the face), from 1 cm above it, 20 steps each.
+
+    Per depth: ``commanded_mm``, ``surface_depth_mm`` (the depth the gel surface reached, from the pad's pose),
+    ``compression_mm`` (the sprung gel's travel), ``force_n`` (the normal force PhysX reports on the pad),
+    ``image_indent_mm`` (the indentation the pad camera shows: the mean over its pressed pixels) and
+    ``pressed_fraction`` (of the image).
+    """
+    from egr_ms import layout
+    from egr_ms.envs import tactile
+
+    face = torch.tensor(env.probe_pose("flat").p, dtype=torch.float32)
+    servo_pad(env, face + torch.tensor([0, 0, 0.01]), steps=25)
+    pad = env.scene.sensors[layout.TACTILE]
+    rows = []
+    for d in depths_mm:
+        servo_pad(env, face - torch.tensor([0, 0, d / 1000]), steps=20)
+        (position,) = pad.camera_sensor.camera.get_picture(["Position"])
+        h = tactile.indentation(-position[0, ..., 2], pad.tactile_config)
+        pressed = h > 0
+        rows.append(dict(commanded_mm=float(d), surface_depth_mm=1000 * float(face[2] - env.agent.gel_centre()[0, 2]),
+                         compression_mm=1000 * float(env.agent.gel_compression()[0]),
+                         force_n=float(torch.linalg.norm(env.agent.gel_link.get_net_contact_forces()[0])),
+                         image_indent_mm=1000 * float(h[pressed].mean()) if pressed.any() else 0.0,
+                         pressed_fraction=float(pressed.float().mean())))
+    return rows
