@@ -248,7 +248,7 @@ def test_the_gel_is_a_sprung_slab_that_the_policy_does_not_read_as_a_joint(env):
 
     agent = env.unwrapped.agent
     gel = [c.physical_material for c in agent.gel_link._objs[0].collision_shapes]
-    assert [(m.static_friction, m.dynamic_friction) for m in gel] == [(robot.GRIPPER_FRICTION,) * 2]
+    assert len(gel) == 10 and {(m.static_friction, m.dynamic_friction) for m in gel} == {(robot.GRIPPER_FRICTION,) * 2}
     assert agent.gel_link.name == U.GEL_LINK and not agent.tactile_link._objs[0].collision_shapes
     joint = agent.robot.joints_map[U.GEL_JOINT]
     assert float(joint.stiffness[0]) == robot.GEL_STIFFNESS and float(joint.damping[0]) == robot.GEL_DAMPING

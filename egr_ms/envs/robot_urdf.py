@@ -54,6 +54,9 @@ PAD_HALF = 0.011  # half side of the square gel
 PAD_DEPTH = 0.012  # from the camera plane (pad back) to the gel's outer surface
 GEL_TRAVEL = 0.002  # how far the gel surface can be pushed in before it meets the pad's rigid backing
 GEL_THICKNESS = 0.003  # the compliant pad's gel slab (collision only: the housing's box is what cameras see)
+# The slab's face edges are rounded: a square edge of a slightly tilted slab dips into BoardCrack's 2 mm slot and
+# catches its far wall (9 of 20 expert slides stopped there 1 cm before the crack, then slipped at up to 0.12 m/s)
+GEL_EDGE_RADIUS = 0.0015
 GEL_MASS = 0.01  # kg
 GEL_JOINT = "right_tactile_gel_joint"  # the gel slab's sprung slide along the pad normal (no actuator)
 GEL_LINK = "right_tactile_gel"
@@ -207,6 +210,19 @@ def _arm(side: str, parent: str, shoulder_xyz: tuple, compliant_pad: bool = True
     return out
 
 
+def _rounded_slab(thickness: float, half: float, r: float, face_x: float) -> list[Shape]:
+    """Collision shapes of a square slab (normal +x, face at ``face_x``) whose face edges are rounded by ``r``:
+    a flat face inset by ``r``, the back part at full width, a cylinder along each face edge, a sphere per corner."""
+    inner, back = half - r, thickness - r
+    shapes = [Shape("box", (thickness, 2 * inner, 2 * inner), (face_x - thickness / 2, 0, 0)),
+              Shape("box", (back, 2 * half, 2 * half), (face_x - r - back / 2, 0, 0))]
+    for sign in (1, -1):
+        shapes.append(Shape("cylinder", (r, 2 * inner), (face_x - r, sign * inner, 0)))  # along z
+        shapes.append(Shape("cylinder", (r, 2 * inner), (face_x - r, 0, sign * inner), (1.5707963, 0, 0)))  # y
+    shapes += [Shape("sphere", (r,), (face_x - r, sy * inner, sz * inner)) for sy in (1, -1) for sz in (1, -1)]
+    return shapes
+
+
 def _tactile_pad(finger: str, compliant: bool = True) -> list[str]:
     """The gel pad at the fingertip. Its camera sits at the pad's back plane and looks along +x.
 
@@ -228,11 +244,11 @@ def _tactile_pad(finger: str, compliant: bool = True) -> list[str]:
         col_len = PAD_DEPTH - GEL_TRAVEL
         col = Shape("box", (col_len, 2 * PAD_HALF, 2 * PAD_HALF), (col_len / 2, 0, 0))
         return [_link(TACTILE_LINK, [vis], [col], 0.05), mount]
-    slab = Shape("box", (GEL_THICKNESS, 2 * PAD_HALF, 2 * PAD_HALF), (PAD_DEPTH - GEL_THICKNESS / 2, 0, 0))
+    slab = _rounded_slab(GEL_THICKNESS, PAD_HALF, GEL_EDGE_RADIUS, PAD_DEPTH)
     return [
         _link(TACTILE_LINK, [vis], [], 0.05 - GEL_MASS),
         mount,
-        _link(GEL_LINK, [], [slab], GEL_MASS),
+        _link(GEL_LINK, [], slab, GEL_MASS),
         # q <= 0: the slab pushed in by -q; at q = -GEL_TRAVEL it sits on the backing
         _joint(GEL_JOINT, "prismatic", TACTILE_LINK, GEL_LINK, axis=(1, 0, 0), limits=(-GEL_TRAVEL, 0.0)),
     ]
