@@ -53,8 +53,7 @@ def slide_row(task: str, seed: int = 0, frames: int = 10, size: int = 96) -> lis
         if int(info["segment"][0]) == 1 or bool(info["success"][0]):
             seen.append((viz.to_numpy_image(obs["sensor_data"][layout.TACTILE]["rgb"]),
                          float(info["evidence"][0, layout.SENSORS.index(layout.TACTILE)]),
-                         1000 * float(u.SURFACE_TOP - u.agent.gel_centre()[0, 2]),
-                         float(torch.linalg.norm(u.agent.gel_link.get_net_contact_forces()[0]))))
+                         1000 * float(u.press_depth()[0]), float(u.agent.pad_force()[0])))
 
     rollout(u, expert_class(task)(u), seed, REGISTERED_ENVS[task].max_episode_steps, on_step)
     env.close()

@@ -50,8 +50,8 @@ def run_episode(env, expert, seed: int, bias: float, horizon: int, open_loop: bo
         _, _, _, _, info = env.step(action)
         steps += 1
         if int(info["segment"][0]) == 1:  # the slide
-            depth.append(float(env.SURFACE_TOP - agent.gel_centre()[0, 2]))
-            force.append(float(torch.linalg.norm(agent.gel_link.get_net_contact_forces()[0])))
+            depth.append(float(env.press_depth()[0]))
+            force.append(float(agent.pad_force()[0]))
             if sliding:
                 speed.append(float(env.pad_speed()[0]))
     moving = np.array(speed[3:])  # past the start of the slide: a stop here is the gel catching on something

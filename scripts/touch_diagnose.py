@@ -84,8 +84,7 @@ def main() -> None:
                     success = bool(env.segment[0] > seg.index)
                     track.append(dict(d=float(env.pad_to_feature()[0]), on=bool(env.pad_on_surface()[0]),
                                       speed=float(env.pad_speed()[0]), ahead=ahead,
-                                      indent=float(env.SURFACE_TOP - env.agent.gel_centre()[0, 2]),
-                                      force=float(torch.linalg.norm(env.agent.gel_link.get_net_contact_forces()[0])),
+                                      indent=float(env.press_depth()[0]), force=float(env.agent.pad_force()[0]),
                                       ay=float(a[layout.RIGHT_ARM][1]), az=float(a[layout.RIGHT_ARM][2]),
                                       action=a.tolist()))
                     if success or steps >= seg.budget:

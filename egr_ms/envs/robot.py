@@ -293,6 +293,10 @@ class MobileBimanual(BaseAgent):
             return torch.zeros(self.scene.num_envs, device=self.device)
         return -self.robot.get_qpos()[:, self._qidx[U.GEL_JOINT]]
 
+    def pad_force(self) -> torch.Tensor:
+        """(B,) magnitude of the net contact force on the pad (N): what PhysX touches of it, ``gel_link``."""
+        return torch.linalg.norm(self.gel_link.get_net_contact_forces(), dim=-1)
+
     def get_proprioception(self):
         obs = super().get_proprioception()
         obs["qpos"], obs["qvel"] = obs["qpos"][:, self._actuated], obs["qvel"][:, self._actuated]

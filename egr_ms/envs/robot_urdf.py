@@ -254,10 +254,14 @@ def _tactile_pad(finger: str, compliant: bool = True) -> list[str]:
     ]
 
 
+def robot_uid(compliant_pad: bool = True) -> str:
+    """The robot's uid: with the compliant pad, or the rigid pad control."""
+    return ROBOT_UID if compliant_pad else RIGID_PAD_UID
+
+
 def robot_urdf(compliant_pad: bool = True) -> str:
     """The full robot: virtual base joints, base, torso, head mount and both arms."""
-    uid = ROBOT_UID if compliant_pad else RIGID_PAD_UID
-    parts = ['<?xml version="1.0"?>', f'<robot name="{uid}">', _materials()]
+    parts = ['<?xml version="1.0"?>', f'<robot name="{robot_uid(compliant_pad)}">', _materials()]
     parts += [
         _link("root", [], [], 0.1),
         _link("root_x_link", [], [], 0.1),
@@ -292,8 +296,7 @@ def robot_urdf(compliant_pad: bool = True) -> str:
 def arm_ik_urdf(side: str, compliant_pad: bool = True) -> str:
     """One arm's kinematic chain rooted at the torso link, for the end-effector controllers' IK."""
     y = SHOULDER_Y if side == "left" else -SHOULDER_Y
-    uid = ROBOT_UID if compliant_pad else RIGID_PAD_UID
-    parts = ['<?xml version="1.0"?>', f'<robot name="{uid}_{side}_arm">', _materials(),
+    parts = ['<?xml version="1.0"?>', f'<robot name="{robot_uid(compliant_pad)}_{side}_arm">', _materials(),
              _link(TORSO_LINK, [], [], 5.0)]
     parts += _arm(side, TORSO_LINK, (SHOULDER_X, y, SHOULDER_Z - TORSO_Z), compliant_pad)
     parts.append("</robot>")
@@ -304,7 +307,7 @@ def write_urdfs(folder: str | os.PathLike | None = None, compliant_pad: bool = T
     """Write the robot and the two IK chains (content-addressed, atomically); return their paths."""
     texts = {"robot": robot_urdf(compliant_pad), "left": arm_ik_urdf("left", compliant_pad),
              "right": arm_ik_urdf("right", compliant_pad)}
-    uid = ROBOT_UID if compliant_pad else RIGID_PAD_UID
+    uid = robot_uid(compliant_pad)
     digest = hashlib.sha1("".join(texts.values()).encode()).hexdigest()[:12]
     root = Path(folder) if folder else Path(tempfile.gettempdir()) / f"egr_ms_urdf_{digest}"
     root.mkdir(parents=True, exist_ok=True)

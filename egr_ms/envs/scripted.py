@@ -59,7 +59,7 @@ def press_flat_face(env, depths_mm) -> list[dict]:
         pressed = h > 0
         rows.append(dict(commanded_mm=float(d), surface_depth_mm=1000 * float(face[2] - env.agent.gel_centre()[0, 2]),
                          compression_mm=1000 * float(env.agent.gel_compression()[0]),
-                         force_n=float(torch.linalg.norm(env.agent.gel_link.get_net_contact_forces()[0])),
+                         force_n=float(env.agent.pad_force()[0]),
                          image_indent_mm=1000 * float(h[pressed].mean()) if pressed.any() else 0.0,
                          pressed_fraction=float(pressed.float().mean())))
     return rows

@@ -69,12 +69,15 @@ class SlideToFeatureTask(SegmentedTask):
         x = self.task_vars[self.ACROSS_VAR]
         return torch.stack([x, self.task_vars[self.FEATURE_VAR], torch.full_like(x, self.SURFACE_TOP)], -1)
 
+    def press_depth(self) -> torch.Tensor:
+        """(B,) how far the undeformed gel surface is below the surface's top (m; negative: above it)."""
+        return self.SURFACE_TOP - self.agent.gel_centre()[:, 2]
+
     def pad_on_surface(self) -> torch.Tensor:
         """(B,) bool: the gel is pressed into the surface past the tactile contact threshold. From the pose:
         ``evaluate`` runs before this step's tactile picture is taken."""
-        gel = self.agent.gel_centre()
-        over = (gel[:, 0] - self.task_vars[self.ACROSS_VAR]).abs() < self.SURFACE_HALF_X
-        return over & (self.SURFACE_TOP - gel[:, 2] > CONTACT_INDENT)
+        over = (self.agent.gel_centre()[:, 0] - self.task_vars[self.ACROSS_VAR]).abs() < self.SURFACE_HALF_X
+        return over & (self.press_depth() > CONTACT_INDENT)
 
     def pad_to_feature(self) -> torch.Tensor:
         """(B,) signed distance along the slide axis from the feature to the pad centre (m)."""
