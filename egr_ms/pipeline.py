@@ -18,7 +18,11 @@ Stages, in order:
 - ``demos_train``: the profile's training demonstrations (``demos/train/``, summary ``demos_train.json``);
 - ``benchmark``: evaluation demonstrations (``demos/eval/``) curated into a benchmark (``benchmark/``), with the
   filter funnel (``funnel.md``); the package ships the same benchmark (``egr_ms/benchmark/``);
-- ``train``: vanilla, ModDrop, EGR and the two ablations (``train/<method>/policy.pt``, ``metrics.csv``);
+- ``pretrain``: the base every method fine-tunes (``base.json`` names it): the published one
+  (``egr_ms/bases/<profile>.pt``) when its provenance is this checkout's, else built here from its own demos
+  (``demos/pretrain/``, ``base/policy.pt``; ``egr_ms.train.base``). It always checks, and rebuilds a stale base;
+- ``train``: vanilla, ModDrop, EGR and the two ablations fine-tuned from the base (``train/<method>/policy.pt``,
+  ``metrics.csv``);
 - ``eval``: Suite 1 and Suite 2 of each (``eval/<method>/suite1.jsonl``, ``suite2.jsonl``);
 - ``probe``: Suite 1 of each method under Gaussian blur, a corruption none trains with (``probe/<method>/``);
 - ``bench_train``: training-step and inference-time ratios of the methods (``bench_train.json``);
@@ -109,6 +113,53 @@ def stage_benchmark(out: Path, profile: Profile) -> Path:
     return out / "funnel.md"
 
 
+def stage_pretrain(out: Path, profile: Profile, rebuild: bool = False) -> Path:
+    """The profile's base (``egr_ms.train.base``): the published one when its provenance is what this checkout
+    builds, else the run folder's own (``base/policy.pt``), built now if missing or stale: its demonstrations
+    (``demos/pretrain/``, resumable), then ``python -m egr_ms.train --pretrain`` (resumable). ``base.json`` says
+    which base the fine-tuning runs start from. ``rebuild`` (``--force``) builds the run folder's anyway."""
+    from egr_ms.demos.collect import collect, print_summary
+    from egr_ms.envs import TASK_IDS
+    from egr_ms.train import base
+    from egr_ms.train.trainer import train
+
+    built = out / "base" / "policy.pt"
+    if rebuild:
+        for f in (built, out / "base" / "checkpoint.pt"):
+            f.unlink(missing_ok=True)
+    found, why = base.usable_base(profile, [] if rebuild else [base.published_path(profile.name), built])
+    for reason in why:
+        print(f"base passed over: {reason}")
+    if found is None:
+        p, data = profile.pretrain, out / "demos" / "pretrain"
+        summary = collect(list(TASK_IDS), p.episodes, p.seed, data, profile.demos.num_workers, noise=p.noise)
+        print_summary(summary)
+        write_json(out / "demos_pretrain.json", summary)
+        why = base.data_differences(data, p)
+        if why:
+            raise RuntimeError(f"{data} is not the profile's pretraining set ({'; '.join(why)}): move it away")
+        if built.exists():  # a base of another recipe or code: its run folder is rebuilt
+            built.unlink()
+            (out / "base" / "checkpoint.pt").unlink(missing_ok=True)
+        cfg = profile.pretrain.train
+        # eight snapshots on the way (base/policy_step<N>.pt): the curve of base steps against success
+        train(cfg, data, out / "base", resume=(out / "base" / "checkpoint.pt").exists(),
+              provenance=base.build_provenance(profile, cfg, data), keep_every=max(1, cfg.steps // 8))
+        found = built
+    ckpt = base.check_provenance(found, profile)
+    source = "published" if found == base.published_path(profile.name) else "built"
+    return write_json(out / "base.json", dict(path=str(found), source=source, weights=ckpt["weights_id"],
+                                              steps=ckpt.get("step")))
+
+
+def base_of(out: Path) -> dict:
+    """The base the run folder's fine-tuning starts from (``stage_pretrain``'s ``base.json``)."""
+    path = out / "base.json"
+    if not path.exists():
+        raise RuntimeError(f"{path} is missing: run the pretrain stage first (--stages pretrain)")
+    return json.loads(path.read_text())
+
+
 # a stage's work per run: command(run) -> argv of ``python`` (None: the run is done), and finish(run), called once
 # the run's process has succeeded (say, to write its done.json)
 Command = Callable[[str], "list[str] | None"]
@@ -189,12 +240,21 @@ def _run_methods(out: Path, profile: Profile, stage: str, command: Command, fini
 def _train_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
     """Every run (study method) at the profile's training seed; a run whose ``checkpoint.pt`` exists resumes, a
     finished one (``policy.pt``) is skipped."""
+    base = base_of(out)
+
     def command(name: str):
         run_dir = out / "train" / name
         if (run_dir / "policy.pt").exists():
+            from egr_ms.train.checkpoint import load_checkpoint
+
+            had = (load_checkpoint(run_dir / "policy.pt").get("base") or {}).get("weights")
+            if had != base["weights"]:
+                raise RuntimeError(f"{run_dir}/policy.pt was fine-tuned from base {had}, this run folder's base is "
+                                   f"{base['weights']} ({base['path']}): move the run away to fine-tune it again")
             return None
         argv = ["-m", "egr_ms.train", *STUDY_METHODS[profile.runs[name]], "--profile", profile.name,
-                "--seed", str(profile.train.seed), "--data", str(out / "demos" / "train"), "--out", str(run_dir)]
+                "--init", base["path"], "--seed", str(profile.train.seed), "--data", str(out / "demos" / "train"),
+                "--out", str(run_dir)]
         return argv + ["--resume"] if (run_dir / "checkpoint.pt").exists() else argv
 
     return command, None
@@ -368,6 +428,7 @@ STAGES: dict[str, tuple[Callable[[Profile], list[str]] | None, Callable[[Path, P
     "bench_tasks": (lambda p: ["bench_tasks.json"], stage_bench_tasks),
     "demos_train": (lambda p: ["demos_train.json"], stage_demos_train),
     "benchmark": (lambda p: ["benchmark/benchmark.json", "funnel.md"], stage_benchmark),
+    "pretrain": (lambda p: ["base.json"], stage_pretrain),
     "train": (lambda p: [f"train/{m}/policy.pt" for m in p.runs], stage_train),
     "eval": (lambda p: [f"eval/{m}/done.json" for m in p.runs], stage_eval),
     "probe": (lambda p: [f"probe/{m}/done.json" for m in p.runs], stage_probe),
@@ -375,6 +436,18 @@ STAGES: dict[str, tuple[Callable[[Profile], list[str]] | None, Callable[[Path, P
     "report": (lambda p: [f"{_report_dir(p)}/report.md", f"{_report_dir(p)}/study.md"], stage_report),
     "publish": (None, None),  # always runs, see main()
 }
+
+
+def _base_current(out: Path, profile: Profile) -> bool:
+    """Whether ``base.json`` names a base that is still what this checkout builds for the profile."""
+    from egr_ms.train.base import check_provenance
+    from egr_ms.train.checkpoint import CheckpointError
+
+    try:
+        check_provenance(base_of(out)["path"], profile)
+    except (RuntimeError, KeyError, CheckpointError):
+        return False
+    return True
 
 
 def _record_profile(path: Path, profile: Profile) -> None:
@@ -431,6 +504,7 @@ def main(argv: list[str] | None = None) -> dict:
         outputs = STAGES[name][0]
         # the report also follows new runs: a --methods call (say, the ablations) joins its seed's existing report
         stale = name == "report" and any(summary.get(s, ("",))[0].startswith("ran") for s in RUN_JOBS)
+        stale = stale or name == "pretrain" and not _base_current(out, profile)  # code or recipe changed since
         return (chosen is None or name in chosen) and (args.force or stale or not all((out / f).exists()
                                                                                       for f in outputs(profile)))
 
@@ -450,7 +524,10 @@ def main(argv: list[str] | None = None) -> dict:
         label = "+".join(group)
         t0 = time.perf_counter()
         print(f"[{time.strftime('%H:%M:%S')}] stage {label} ({list(STAGES).index(name) + 1}/{len(STAGES)})", flush=True)
-        path = stage_runs(out, profile, group) if len(group) > 1 else run(out, profile)
+        if name == "pretrain":
+            path = stage_pretrain(out, profile, rebuild=args.force)
+        else:
+            path = stage_runs(out, profile, group) if len(group) > 1 else run(out, profile)
         wall = time.perf_counter() - t0
         for s in group:
             summary[s] = ("ran" if len(group) == 1 else f"ran ({label})", wall, out / s if len(group) > 1 else path)

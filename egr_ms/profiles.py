@@ -10,6 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 
 from egr_ms.choices import check_choice
+from egr_ms.demos.noise import ActionNoise
 from egr_ms.methods import PAPER_METHODS, study_flags
 from egr_ms.policy import PolicyConfig
 from egr_ms.train.trainer import TrainConfig
@@ -34,6 +35,29 @@ class DemoConfig:
 
 
 @dataclass(frozen=True)
+class PretrainConfig:
+    """The base policy every method fine-tunes (``egr_ms.train.base``): its own demonstrations and a vanilla run.
+
+    The paper fine-tunes pi0.5, whose base was pretrained on 10k+ hours of robot data. Ours pretrains on more
+    demonstrations of the benchmark's tasks than the fine-tuning set has, from seeds disjoint from it and from
+    the benchmark's (``Profile`` checks), with the flow loss alone."""
+
+    episodes: int = 1_000  # successful demos per task (5x the fine-tuning set's 200)
+    seed: int = 20_000  # pretraining demos use seeds seed, seed + 1, ...: apart from the fine-tuning and eval seeds
+    noise: ActionNoise = field(default_factory=ActionNoise)  # DART recovery data (egr_ms.demos.collect); none
+    train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))  # from random weights (CPU_TRAIN)
+
+    def __post_init__(self):
+        if self.train.method != "vanilla":
+            raise ValueError(f"a base is pretrained with the flow loss alone (vanilla), got {self.train.method!r}")
+
+    @property
+    def seeds(self) -> range:
+        """Every seed collection may try (it skips the expert's failures: at most 2 x episodes + 10)."""
+        return range(self.seed, self.seed + 2 * self.episodes + 10)
+
+
+@dataclass(frozen=True)
 class EvalConfig:
     """Suite 1 and Suite 2 over the benchmark (``python -m egr_ms.eval``)."""
 
@@ -51,7 +75,8 @@ STUDY_METHODS: dict[str, tuple[str, ...]] = study_flags()
 class Profile:
     name: str
     demos: DemoConfig = field(default_factory=DemoConfig)
-    train: TrainConfig = field(default_factory=TrainConfig)
+    pretrain: PretrainConfig = field(default_factory=PretrainConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)  # every method's fine-tuning from the base
     evaluation: EvalConfig = field(default_factory=EvalConfig)
     parallel_runs: int = 1  # training / evaluation runs at once (the CPU profiles: one per core, one thread each)
     # the study methods this run trains and evaluates (``python -m egr_ms.pipeline --methods``); () for all of them
@@ -60,6 +85,13 @@ class Profile:
     def __post_init__(self):
         for m in self.methods:
             check_choice("study method", m, STUDY_METHODS)
+        d, seeds = self.demos, self.pretrain.seeds
+        finetune = range(d.train_seed, d.train_seed + 2 * d.train_episodes + 10)
+        if max(seeds.start, finetune.start) < min(seeds.stop, finetune.stop) or seeds.stop > d.eval_seed:
+            raise ValueError(f"pretraining seeds {seeds.start}..{seeds.stop - 1} overlap the fine-tuning seeds "
+                             f"{finetune.start}..{finetune.stop - 1} or reach the evaluation seeds {d.eval_seed}..")
+        if self.pretrain.train.policy != self.train.policy:
+            raise ValueError("the base and its fine-tuning must share one policy config")
 
     @property
     def shard(self) -> str:
@@ -106,21 +138,34 @@ CPU_TRAIN = TrainConfig(steps=5_000, batch_size=32, lr=1e-3, warmup_steps=100, n
                         balance=0.0, policy=PolicyConfig(chunk=16))
 
 
+# Fine-tuning from the base (the paper's protocol): every method starts from the base's weights, tokenizer and
+# normalisers. 1,200 steps at lr 3e-4 (10% of the base's lr, a 50-step warmup) are the pilot's (issue 26: NAV
+# SingleUseful Ratio +73%, MAN UsefulOnly +28% for vanilla), not yet a curve of fine-tuning steps
+CPU_FINETUNE = replace(CPU_TRAIN, steps=1_200, lr=3e-4, warmup_steps=50)
+# The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps (the
+# pilot's base beat every from-scratch seed's Clean MSE: NAV 0.0117 against 0.0148-0.0291), not yet a curve of
+# base steps against Clean success
+CPU_PRETRAIN = PretrainConfig(episodes=60, seed=20_000, train=replace(CPU_TRAIN, steps=8_000))
+
+SMOKE_TRAIN = replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0)
+
 PROFILES: dict[str, Profile] = {
-    # the paper's sizes. lr: the paper's 2.5e-5 is for LoRA adapters on a pretrained model; our policy starts
-    # from random weights, and at batch 32 1e-3 beat 3e-4 (CPU_TRAIN); not measured at batch 288
-    "paper": Profile("paper", train=replace(TrainConfig(), lr=1e-3)),
-    # the README's main job, one training seed's shard of at most 2 hours on 2 CPU cores: 20 demos per task
-    # (~19 k frames, ~4 min), 5,000 steps of the paper's three methods (two runs at a time, EGR's the longest,
-    # ~55 min), then every benchmark segment with each of its regimes: Suite 1, Suite 2 with 2 trials per
-    # (segment, regime) (paper: 20) and the blur probe. The ablations are a shard of their own
-    # (``--methods augment,egr_uniform,egr_contact``): the five or six runs of one seed do not fit 2 hours
-    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=20), train=CPU_TRAIN,
-                     evaluation=EvalConfig(trials=2, segments_per_kind=None, num_envs=1), parallel_runs=2,
-                     methods=PAPER_METHODS),
+    # the paper's sizes. The base's lr: it starts from random weights, and at batch 32 1e-3 beat 3e-4 (CPU_TRAIN).
+    # The fine-tuning lr: the paper's 2.5e-5 is for LoRA adapters of a 3B model; we fine-tune every weight of a
+    # small one, at the quick profile's 3e-4 (not measured at batch 288)
+    "paper": Profile("paper", train=replace(TrainConfig(), lr=3e-4)),
+    # the README's main job, one training seed's shard on 2 CPU cores: the published base (or its build: 60 demos
+    # per task and 8,000 steps, once), 20 fine-tuning demos per task (~19 k frames, ~4 min), 1,200 fine-tuning
+    # steps of the paper's three methods (two runs at a time, EGR's the longest), then every benchmark segment with
+    # each of its regimes: Suite 1, Suite 2 with 2 trials per (segment, regime) (paper: 20) and the blur probe. The
+    # ablations are a shard of their own (``--methods augment,egr_uniform,egr_contact``)
+    "quick": Profile("quick", demos=replace(DemoConfig(), train_episodes=20), pretrain=CPU_PRETRAIN,
+                     train=CPU_FINETUNE, evaluation=EvalConfig(trials=2, segments_per_kind=None, num_envs=1),
+                     parallel_runs=2, methods=PAPER_METHODS),
     # a first look in minutes: a handful of demos, a small candidate pool
     "smoke": Profile("smoke", demos=replace(DemoConfig(), train_episodes=2, eval_episodes=1),
-                     train=replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0),
+                     pretrain=PretrainConfig(episodes=2, seed=20_000, train=SMOKE_TRAIN),
+                     train=replace(SMOKE_TRAIN, steps=20, warmup_steps=2, ckpt_every=10, lr=3e-4),
                      evaluation=EvalConfig(trials=1, segments_per_kind=1, num_envs=1), parallel_runs=2),
 }
 

@@ -12,7 +12,7 @@ bash scripts/setup.sh
 export EGR_PLAIN_TABLES=1 OMP_NUM_THREADS=1
 PY=.venv/bin/python
 $PY -m egr_ms.collect --task all --episodes 20 --seed 0 --out "$RUN/demos/train" --num-workers 2
-$PY -m egr_ms.train --profile quick --data "$RUN/demos/train" --out "$RUN/train/vanilla_plain" \
+$PY -m egr_ms.train --profile quick --scratch --steps 5000 --data "$RUN/demos/train" --out "$RUN/train/vanilla_plain" \
     $([ -f "$RUN/train/vanilla_plain/checkpoint.pt" ] && echo --resume)
 $PY -m egr_ms.eval --ckpt vanilla_plain="$RUN/train/vanilla_plain/policy.pt" --suite 1 --regime all \
     --benchmark "$QUICK/benchmark" --out "$RUN/eval/vanilla_plain" --no-report --threads 1

@@ -33,8 +33,9 @@ def test_evidence_strip_rejects_unknown_tasks(capsys):
     assert "unknown task 'EGR-PushBlok-v0' (did you mean 'EGR-PushBlock-v0'?)" in capsys.readouterr().err
 
 
-def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files(tmp_path, capsys):
+def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files(tmp_path, capsys, monkeypatch):
     out, results = tmp_path / "run", tmp_path / "results"
+    monkeypatch.setattr(pipeline, "_base_current", lambda out, profile: True)  # base.json below names no real base
     for outputs, _ in pipeline.STAGES.values():
         for rel in outputs(PROFILES["quick"]) if outputs else []:
             path = out / rel
@@ -59,8 +60,9 @@ def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files
 
 
 def test_the_three_user_commands_chain_with_their_default_folders(tmp_path):
-    """collect -> train -> eval with size options only: train reads collect's demos/train, eval the policies under
-    train's runs/<profile>/train/ and writes runs/<profile>/eval."""
+    """collect -> train -> eval with size options only (and a base: the smoke profile publishes none): train
+    reads collect's demos/train, eval the policies under train's runs/<profile>/train/ and writes
+    runs/<profile>/eval."""
     import subprocess
     import sys
 
@@ -70,7 +72,10 @@ def test_the_three_user_commands_chain_with_their_default_folders(tmp_path):
         assert r.returncode == 0, f"{' '.join(argv)} failed:\n{r.stderr[-3000:]}"
 
     run("egr_ms.collect", "--task", "EGR-PressButton-v0", "--episodes", "1", "--num-workers", "1")
-    run("egr_ms.train", "--egr", "--profile", "smoke", "--steps", "5")
+    run("egr_ms.collect", "--task", "EGR-PressButton-v0", "--episodes", "1", "--seed", "20000", "--out",
+        "demos/pretrain")
+    run("egr_ms.train", "--pretrain", "--profile", "smoke", "--steps", "5")
+    run("egr_ms.train", "--egr", "--profile", "smoke", "--steps", "5", "--init", "runs/smoke/base/policy.pt")
     run("egr_ms.eval", "--regime", "UsefulOnly", "--profile", "smoke", "--segments", "1", "--kinds", "MAN",
         "--trials", "1", "--quiet")
     runs = tmp_path / "runs" / "smoke"

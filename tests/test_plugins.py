@@ -16,6 +16,8 @@ from egr_ms.eval.results import read_jsonl
 from egr_ms.objective import MethodLoss, flow_pass
 from egr_ms.policy import PolicyConfig, flow_target
 from egr_ms.policy_runner import PolicyRunner
+from egr_ms.train.base import weights_id
+from egr_ms.train.checkpoint import load_checkpoint
 
 TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
@@ -226,9 +228,11 @@ def test_a_method_registered_outside_the_package_trains_from_the_cli(toy_method,
 
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     monkeypatch.setattr(threads, "REGISTRY", tmp_path / "thread_registry")
-    summary = main(["--toy-l1", "--profile", "smoke", "--steps", "2", "--batch-size", "4", "--num-workers", "0",
-                    "--data", str(demos), "--out", str(tmp_path / "run")])
+    small = ["--profile", "smoke", "--steps", "2", "--batch-size", "4", "--num-workers", "0", "--data", str(demos)]
+    base = main(["--pretrain", *small, "--out", str(tmp_path / "base")])
+    summary = main(["--toy-l1", *small, "--out", str(tmp_path / "run"), "--init", base["policy"]])
     assert summary["method"] == "toy_l1" and summary["steps"] == 2
+    assert summary["base"] == weights_id(load_checkpoint(base["policy"])["model"])  # fine-tuned from the base
     assert summary["loss"] == pytest.approx(summary["L_flow"] + 0.1 * summary["L_l1"], rel=1e-5)
     assert summary["L_inv"] == 0.0  # training_loss's defaults for terms the method does not have
     runner = PolicyRunner.load(summary["policy"])

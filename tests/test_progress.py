@@ -97,10 +97,14 @@ def test_a_seed_shard_trains_and_evaluates_its_own_runs(tmp_path, monkeypatch):
     smoke = PROFILES["smoke"]
     shard = replace(smoke, train=replace(smoke.train, seed=2), methods=("vanilla", "egr"))
     assert shard.runs == {"vanilla_seed2": "vanilla", "egr_seed2": "egr"}
+    with pytest.raises(RuntimeError, match="run the pretrain stage first"):
+        pipeline.stage_train(tmp_path, shard)
+    (tmp_path / "base.json").write_text(json.dumps(dict(path="BASE.pt", weights="0123456789abcdef")))
     pipeline.stage_train(tmp_path, shard)
     pipeline.stage_eval(tmp_path, shard)
     train = seen["train", "egr_seed2"]
     assert train[train.index("--seed") + 1] == "2" and "--egr" in train
+    assert train[train.index("--init") + 1] == "BASE.pt"  # every method fine-tunes the run folder's base
     assert train[train.index("--out") + 1] == str(tmp_path / "train" / "egr_seed2")
     ev = seen["eval", "egr_seed2"]
     assert ev[ev.index("--ckpt") + 1] == f"egr={tmp_path / 'train' / 'egr_seed2' / 'policy.pt'}"

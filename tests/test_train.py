@@ -124,8 +124,8 @@ def test_cli_errors_name_the_problem(capsys):
 def test_ddp_with_two_cpu_processes(demos, tmp_path):
     env = dict(os.environ, OMP_NUM_THREADS="1")
     cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2", "--master-port", "29517",
-           "-m", "egr_ms.train", "--profile", "smoke", "--steps", "2", "--batch-size", "4", "--num-workers", "0",
-           "--data", str(demos), "--out", str(tmp_path / "ddp")]
+           "-m", "egr_ms.train", "--profile", "smoke", "--scratch", "--steps", "2", "--batch-size", "4",
+           "--num-workers", "0", "--data", str(demos), "--out", str(tmp_path / "ddp")]
     res = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "1 torch thread per rank (default: " in res.stdout and "2 ranks" in res.stdout  # rank 0's start line
@@ -201,11 +201,17 @@ def _without_simulator(module: str, *args: str) -> subprocess.CompletedProcess:
 
 
 def test_training_runs_with_the_simulator_blocked(demos, tmp_path):
+    """A base and its fine-tuning, both without the simulator."""
+    small = ["--steps", "2", "--batch-size", "2", "--num-workers", "0", "--threads", "1"]
+    out = _without_simulator("egr_ms.train", "--pretrain", "--profile", "smoke", "--data", str(demos), "--out",
+                             str(tmp_path / "base"), *small)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert load_checkpoint(tmp_path / "base" / "policy.pt")["provenance"]["data"]["custom"] == str(demos)
     out = _without_simulator("egr_ms.train", "--egr", "--profile", "smoke", "--data", str(demos), "--out",
-                             str(tmp_path / "run"), "--steps", "2", "--batch-size", "2", "--num-workers", "0",
-                             "--threads", "1")
+                             str(tmp_path / "run"), "--init", str(tmp_path / "base" / "policy.pt"), *small)
     assert out.returncode == 0, out.stderr[-3000:]
     assert (tmp_path / "run" / "policy.pt").exists() and "L_flow" in out.stdout
+    assert "is not what this checkout builds for profile 'smoke': data.custom" in out.stdout  # a note, not refusal
     # the blocker works: the env side cannot be imported under it
     refused = _without_simulator("egr_ms.envs.robot")
     assert refused.returncode != 0 and "ImportError: sapien is blocked" in refused.stderr

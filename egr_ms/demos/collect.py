@@ -31,27 +31,11 @@ import numpy as np
 import torch
 
 from egr_ms.demos import trajectory as tj
+from egr_ms.demos.noise import NO_NOISE, ActionNoise
 from egr_ms.fileio import remove_stale_temporaries, write_json
 
 OBS_MODE = "rgb+segmentation"
 CONTROL_MODE = "pd_ee_delta_pos"
-
-
-@dataclass(frozen=True)
-class ActionNoise:
-    """DART noise on the executed action (module docstring); all zero: plain demonstrations."""
-
-    base: float = 0.0  # std of the base command's noise (normalised units, NAV segments)
-    arm: float = 0.0  # std of the active arm's EE-delta noise (normalised units, MAN segments)
-    hold: int = 8  # control steps each draw is held (the quick policy executes 8 actions per plan)
-
-    def __post_init__(self):
-        if self.base < 0 or self.arm < 0 or self.hold < 1:
-            raise ValueError(f"noise stds must be >= 0 and hold >= 1, got {self}")
-
-    @property
-    def active(self) -> bool:
-        return self.base > 0 or self.arm > 0
 
 
 class NoiseInjector:
@@ -158,7 +142,7 @@ def env_info(task_id: str) -> dict:
                 env_kwargs=dict(obs_mode=OBS_MODE, control_mode=CONTROL_MODE, sim_backend="physx_cpu"))
 
 
-def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNoise = ActionNoise()) -> dict:
+def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNoise = NO_NOISE) -> dict:
     """Run the task's expert for one seed with every sensor rendered; write the episode if it succeeded.
     With an active ``noise`` the executed actions are perturbed and the expert's are kept as labels (DART).
 
@@ -193,7 +177,7 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNo
         expert_step(settling=True)
     if success:
         meta = dict(control_mode=CONTROL_MODE, elapsed_steps=len(rec.steps), success=True,
-                    instruction=u.instructions[0], segments=rec.segments())
+                    instruction=u.instructions[0], language=type(u).language(), segments=rec.segments())
         if settle:
             meta["settle_steps"] = settle
         if perturb:
@@ -235,7 +219,7 @@ class TaskProgress:
     failed: list[int]
 
     @classmethod
-    def scan(cls, out: Path, task_id: str, noise: ActionNoise = ActionNoise()) -> TaskProgress:
+    def scan(cls, out: Path, task_id: str, noise: ActionNoise = NO_NOISE) -> TaskProgress:
         task_dir = out / task_id
         task_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(task_dir)
@@ -277,7 +261,7 @@ class TaskProgress:
 
 
 def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, num_workers: int = 1,
-            progress: bool = True, noise: ActionNoise = ActionNoise()) -> dict[str, dict]:
+            progress: bool = True, noise: ActionNoise = NO_NOISE) -> dict[str, dict]:
     """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``.
 
     Resumes what is on disk. Returns per task: ``kept`` (episodes on disk in the seed range), ``failed``,

@@ -63,6 +63,7 @@ class Episode:
     seed: int
     h5_path: Path
     instruction: str
+    language: tuple[str, ...]  # instructions with every word the task's can hold (older demos: none)
     segments: list[dict]
     actions: np.ndarray  # (T, 12)
     state: np.ndarray  # (T+1, S)
@@ -132,8 +133,9 @@ def load_episode(task: str, seed: int, json_path: Path) -> Episode:
             frames = segment == k
             on_task[frames] = tj.pad_on_task(contact_id[frames], s)
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
-                       segments=ep["segments"], actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(),
-                       evidence=g["evidence"][:], gate=g["gate"][:], segment=segment, pad_on_task=on_task)
+                       language=tuple(ep.get("language", ())), segments=ep["segments"],
+                       actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(), evidence=g["evidence"][:],
+                       gate=g["gate"][:], segment=segment, pad_on_task=on_task)
 
 
 def load_actions(task: str, seed: int, json_path: Path) -> EpisodeActions:
@@ -226,6 +228,10 @@ class DemoDataset(torch.utils.data.Dataset):
 
     def instructions(self) -> list[str]:
         return sorted({ep.instruction for ep in self.episodes})
+
+    def language(self) -> list[str]:
+        """Instructions holding every word the data's tasks can give, beyond those its episodes drew."""
+        return sorted({t for ep in self.episodes for t in ep.language})
 
     def __getstate__(self):  # h5py handles do not pickle: workers reopen their own
         return {**self.__dict__, "_files": {}}

@@ -141,6 +141,13 @@ class SegmentedTask(BimanualEnv):
         slots = {"arm": ARMS[int(self.active_arm[i])]}
         return slots | {k: room.COLOR_NAMES[int(self.task_vars[v][i])] for k, v in self.COLOR_SLOTS.items()}
 
+    @classmethod
+    def language(cls) -> list[str]:
+        """Instructions holding every word this task's can (the template's, each arm, each colour): a tokenizer
+        built from them reads every episode of the task, not only the colours a demo set happened to draw."""
+        return [cls.INSTRUCTION.format(**{"arm": a} | dict.fromkeys(cls.COLOR_SLOTS, c))
+                for a in ARMS for c in room.COLOR_NAMES]
+
     @property
     def instructions(self) -> list[str]:
         """One language instruction per env."""

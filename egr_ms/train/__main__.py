@@ -1,13 +1,20 @@
 """Train a policy on collected demonstrations: vanilla (default), ModDrop or EGR, plus the two ablations.
 
 Usage:
+    python -m egr_ms.train --pretrain [--data demos/pretrain] [--out runs/<profile>/base]   # the base, once
     python -m egr_ms.train [--egr | --moddrop | --augment] [--gating uniform] [--data demos/train] [--out DIR]
-                           [--steps N] [--batch-size N] [--profile quick|smoke|paper] [--threads N] [--resume]
+                           [--init BASE | --scratch] [--steps N] [--batch-size N] [--profile quick|smoke|paper]
+                           [--threads N] [--resume]
     torchrun --nproc-per-node 2 -m egr_ms.train --egr ...    # DDP (gloo on the CPU, nccl on CUDA)
     python -m egr_ms.train --import mypkg.methods --l1 ...   # a method mypkg.methods registers (egr_ms.methods)
 
 ``--augment`` trains the flow loss on inputs corrupted by EGR's training operator with no consistency terms (is
 EGR just augmentation?); ``--egr --gating uniform`` weights every sensor equally (does the evidence matter?).
+Every method fine-tunes the profile's pretrained base (the paper's protocol, ``egr_ms.train.base``) with the
+profile's fine-tuning recipe: by default the published base (``egr_ms/bases/<profile>.pt``) when its provenance is
+what this checkout builds, else ``runs/<profile>/base/policy.pt`` when it is; ``--init PATH`` names another base,
+``--scratch`` trains from random weights with the base's recipe (the from-scratch protocol). ``--pretrain`` trains
+the base itself: vanilla, the profile's pretraining recipe, on its pretraining demos.
 The run writes ``checkpoint.pt`` (atomic, for ``--resume``), ``metrics.csv`` and finally ``policy.pt``.
 ``--threads`` defaults to this process's share of the cores not held by other egr_ms training runs on the machine
 (``egr_ms.train.threads``; capped by ``OMP_NUM_THREADS`` when set); the start line says what it chose.
@@ -19,6 +26,7 @@ import argparse
 import importlib
 import sys
 from dataclasses import asdict, replace
+from pathlib import Path
 
 from egr_ms import methods
 from egr_ms.train.checkpoint import CheckpointError
@@ -56,8 +64,15 @@ def parse_config(argv: list[str] | None = None):
                         help="EGR: importance-sampled (paper) or full sum over sensors")
     parser.add_argument("--grad-through-clean", action="store_true",
                         help="EGR: let the consistency terms' gradient flow into the clean prediction too")
+    start = parser.add_mutually_exclusive_group()
+    start.add_argument("--pretrain", action="store_true",
+                       help="train the profile's base (vanilla, its pretraining recipe; default --data demos/pretrain)")
+    start.add_argument("--init", default=None, metavar="BASE",
+                       help="fine-tune the base checkpoint BASE (default: the profile's base)")
+    start.add_argument("--scratch", action="store_true",
+                       help="train from random weights with the base's recipe, not fine-tune")
     parser.add_argument("--profile", default="quick", help="quick (CPU), smoke (toy) or paper")
-    parser.add_argument("--data", default="demos/train")
+    parser.add_argument("--data", default=None, help="demo folder (default demos/train; --pretrain: demos/pretrain)")
     parser.add_argument("--out", default=None, help="default runs/<profile>/train/<method>")
     parser.add_argument("--steps", type=int, default=None)
     parser.add_argument("--batch-size", type=int, default=None)
@@ -82,8 +97,10 @@ def parse_config(argv: list[str] | None = None):
         profile = get_profile(args.profile)
     except ValueError as e:
         parser.error(str(e))
-    cfg = profile.train
+    cfg = profile.pretrain.train if args.pretrain or args.scratch else profile.train
     method = args.method or methods.BASELINE
+    if args.pretrain and method != methods.BASELINE:
+        parser.error(f"--pretrain trains the base with the flow loss alone (vanilla), not {method}")
     if method != methods.PROPOSED and (args.gating or args.gate or args.estimator or args.grad_through_clean):
         parser.error("--gating, --gate, --estimator and --grad-through-clean only apply to --egr")
     egr = cfg.egr
@@ -106,21 +123,52 @@ def parse_config(argv: list[str] | None = None):
         cfg = replace(cfg, method=method, egr=egr, **overrides)
     except ValueError as e:
         parser.error(str(e))
-    out = args.out or f"runs/{profile.name}/train/{methods.run_name(method, asdict(egr))}"
+    name = methods.run_name(method, asdict(egr))
+    out = args.out or (f"runs/{profile.name}/base" if args.pretrain else
+                       f"runs/{profile.name}/{'scratch' if args.scratch else 'train'}/{name}")
+    args.data = args.data or ("demos/pretrain" if args.pretrain else "demos/train")
+    args.profile_obj = profile
     return parser, cfg, args, out
+
+
+def resolve_init(args, profile) -> str | None:
+    """The base this run starts from (None: random weights, for --pretrain and --scratch)."""
+    from egr_ms.train import base
+
+    if args.pretrain or args.scratch:
+        return None
+    if args.init is not None:
+        ckpt = base.load_base(args.init)
+        why = (base.provenance_diff(ckpt["provenance"], base.provenance(profile))
+               if ckpt.get("provenance") else ["no provenance recorded"])
+        if why:  # the user's choice: said, not refused
+            print(f"note: the base {args.init} is not what this checkout builds for profile {profile.name!r}: "
+                  f"{'; '.join(why[:4])}", flush=True)
+        return args.init
+    found, why = base.usable_base(profile, [base.published_path(profile.name),
+                                            Path(f"runs/{profile.name}/base/policy.pt")])
+    if found is None:
+        raise CheckpointError(f"no base for profile {profile.name!r}" + (f" ({' | '.join(why)})" if why else "")
+                              + ": build it with `python -m egr_ms.pipeline --profile " + profile.name
+                              + " --stages pretrain`, or pass --init PATH or --scratch")
+    return str(found)
 
 
 def main(argv: list[str] | None = None) -> dict:
     from egr_ms.demos.trajectory import TrajectoryError
+    from egr_ms.train.base import build_provenance
     from egr_ms.train.trainer import train
 
     parser, cfg, args, out = parse_config(argv)
     try:
-        summary = train(cfg, args.data, out, resume=args.resume, threads=args.threads, keep_every=args.keep_every)
+        init = resolve_init(args, args.profile_obj)
+        prov = build_provenance(args.profile_obj, cfg, args.data) if args.pretrain else None
+        summary = train(cfg, args.data, out, resume=args.resume, threads=args.threads, keep_every=args.keep_every,
+                        init=init, provenance=prov)
     except (CheckpointError, TrajectoryError, ValueError) as e:
         parser.exit(2, f"error: {e}\n")
     if "policy" in summary:
-        keys = ("method", "steps", "loss", "L_flow", "L_inv", "L_suff", "median_step_s", "policy")
+        keys = ("method", "steps", "base", "loss", "L_flow", "L_inv", "L_suff", "median_step_s", "policy")
         width = max(len(k) for k in keys)
         for k in keys:
             v = summary.get(k)

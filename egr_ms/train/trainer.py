@@ -194,8 +194,14 @@ def _dist() -> tuple[int, int]:
 
 def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool = False,
           progress: bool = True, benchmark_dir: str | os.PathLike | None = None, threads: int | None = None,
-          keep_every: int | None = None) -> dict:
+          keep_every: int | None = None, init: str | os.PathLike | None = None,
+          provenance: dict | None = None) -> dict:
     """Train ``cfg.method`` on the demos under ``data``; checkpoints and ``metrics.csv`` go to ``out``.
+
+    ``init``: fine-tune the base checkpoint there (``egr_ms.train.base``): its weights, tokenizer and normalisers
+    are the start, a fresh optimizer the rest; the checkpoints record the base's identity, and a resume from
+    another base is refused. None trains from random weights. ``provenance``: recorded in the checkpoints of a base
+    being built (``base.provenance``).
 
     ``resume`` continues from ``out/checkpoint.pt`` (same config and data, else a ``CheckpointError``); without it
     an existing checkpoint is an error too, so finished work is never overwritten by accident. ``threads``: torch
@@ -204,11 +210,28 @@ def train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, res
     (final losses, step time, where ``policy.pt`` is).
     """
     with claim_threads(threads) as claim:
-        return _train(cfg, data, out, resume, progress, benchmark_dir, claim, keep_every)
+        return _train(cfg, data, out, resume, progress, benchmark_dir, claim, keep_every, init, provenance)
+
+
+def _start_from_base(init: str | os.PathLike, cfg: TrainConfig, dataset) -> tuple[dict, dict]:
+    """The base checkpoint to fine-tune and what the run records of it; clear errors when it cannot be."""
+    from egr_ms.train.base import identity, load_base
+
+    base = load_base(init)
+    if base["policy_config"] != asdict(cfg.policy):
+        diff = {k: (v, asdict(cfg.policy).get(k)) for k, v in base["policy_config"].items()
+                if asdict(cfg.policy).get(k) != v}
+        raise CheckpointError(f"the base {init} has another policy config; differing (base, run): {diff}")
+    known = set(base["tokenizer"]["vocab"])
+    unknown = sorted({w for t in dataset.instructions() for w in WordTokenizer.words(t)} - known)
+    if unknown:
+        raise CheckpointError(f"the fine-tuning instructions have words the base {init} never saw: {unknown[:8]}")
+    return base, identity(base, init)
 
 
 def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool, progress: bool,
-           benchmark_dir: str | os.PathLike | None, claim: ThreadClaim, keep_every: int | None = None) -> dict:
+           benchmark_dir: str | os.PathLike | None, claim: ThreadClaim, keep_every: int | None = None,
+           init: str | os.PathLike | None = None, provenance: dict | None = None) -> dict:
     from egr_ms.demos.dataset import DemoDataset
     from egr_ms.progress import progress_bar
 
@@ -224,6 +247,7 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
     if state_dim != cfg.policy.state_dim:
         raise ValueError(f"the data's state has {state_dim} dims, the policy expects "
                          f"{cfg.policy.state_dim}")
+    base, base_id = _start_from_base(init, cfg, dataset) if init is not None else (None, None)
     start, ckpt = 0, None
     if ckpt_path.exists():
         if not resume:
@@ -237,15 +261,22 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
         if ckpt["data_fingerprint"] != fingerprint:
             raise CheckpointError(f"{ckpt_path} was trained on other data (fingerprint {ckpt['data_fingerprint']}, "
                                   f"{data} has {fingerprint})")
+        then_base = (ckpt.get("base") or {}).get("weights")
+        if then_base != (base_id or {}).get("weights"):
+            raise CheckpointError(f"{ckpt_path} was fine-tuned from base {then_base or '(none: random weights)'}, "
+                                  f"this run starts from {(base_id or {}).get('weights') or '(none: random weights)'}"
+                                  f"{f' ({init})' if init else ''}: resume it with its own base, or choose "
+                                  "another --out")
         start = ckpt["step"]
-    if ckpt is None:
-        tokenizer = WordTokenizer.build(dataset.instructions())
+    if ckpt is None and base is None:
+        tokenizer = WordTokenizer.build(dataset.instructions() + dataset.language())
         state_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_states()))
         action_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_actions()), cfg.action_min_span)
-    else:
-        tokenizer = WordTokenizer.from_dict(ckpt["tokenizer"])
-        state_norm = QuantileNormalizer.from_state_dict(ckpt["state_norm"])
-        action_norm = QuantileNormalizer.from_state_dict(ckpt["action_norm"])
+    else:  # a resumed run's own, or the base's (the paper fine-tunes with pi0.5's tokenizer and norm stats)
+        start_from = ckpt if ckpt is not None else base
+        tokenizer = WordTokenizer.from_dict(start_from["tokenizer"])
+        state_norm = QuantileNormalizer.from_state_dict(start_from["state_norm"])
+        action_norm = QuantileNormalizer.from_state_dict(start_from["action_norm"])
     if len(tokenizer) > cfg.policy.vocab_size:
         raise ValueError(f"the instructions have {len(tokenizer)} words, more than vocab_size "
                          f"{cfg.policy.vocab_size}")
@@ -255,6 +286,8 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
     if ckpt is not None:
         model.load_state_dict(ckpt["model"])
         opt.load_state_dict(ckpt["optimizer"])
+    elif base is not None:
+        model.load_state_dict(base["model"])
     step_fn = LossModule(model, cfg)
     if world > 1:  # ModDrop's mask tokens (unused by the other methods) make some parameters gradient-free
         step_fn = torch.nn.parallel.DistributedDataParallel(step_fn, find_unused_parameters=True)
@@ -264,9 +297,11 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
     if rank == 0:  # the start line: what this run uses of the machine
         cache = (f"{dataset.cache_bytes / 2**30:.2f} GiB of frames in memory "
                  f"(decoded in {time.perf_counter() - t_data:.1f} s)" if cfg.cache_images else "frames read per sample")
+        start_from = f"fine-tuning base {base_id['weights']} ({init})" if base_id else "from random weights"
         print(f"train {cfg.method}: {len(dataset)} samples from {len(dataset.episodes)} episodes; {claim.threads} "
               f"torch thread{'s' if claim.threads != 1 else ''} per rank ({claim.why}), {world} rank"
-              f"{'s' if world != 1 else ''}, {cfg.num_workers} loader workers of 1 thread; {cache}", flush=True)
+              f"{'s' if world != 1 else ''}, {cfg.num_workers} loader workers of 1 thread; {cache}; "
+              f"{start_from}", flush=True)
     loader = torch.utils.data.DataLoader(
         dataset, batch_sampler=StepBatches(len(dataset), cfg.batch_size, cfg.seed, start, cfg.steps, rank, world,
                                            balanced_weights(dataset.segment_types(), cfg.balance)),
@@ -275,7 +310,8 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
     meta = dict(policy_config=asdict(cfg.policy), train_config=asdict(cfg), tokenizer=tokenizer.to_dict(),
                 state_norm=state_norm.state_dict(), action_norm=action_norm.state_dict(),
                 data_fingerprint=fingerprint, data=str(data), sensors=list(cfg.policy.sensors),
-                action_layout=dict(dim=layout.ACTION_DIM))
+                action_layout=dict(dim=layout.ACTION_DIM), base=base_id,
+                **({"provenance": provenance} if provenance is not None else {}))
     log_path = out / "metrics.csv"
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
@@ -314,8 +350,8 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
             # snapshots for a learning curve over steps (python -m egr_ms.eval takes them as any policy.pt)
             save_checkpoint(out / f"policy_step{step + 1}.pt", model=model.state_dict(), step=step + 1, **meta)
     bar.close()
-    summary = dict(method=cfg.method, steps=cfg.steps, resumed_from=start, **{k: v for k, v in last.items()
-                                                                            if k != "step"})
+    summary = dict(method=cfg.method, steps=cfg.steps, resumed_from=start,
+                   base=(base_id or {}).get("weights"), **{k: v for k, v in last.items() if k != "step"})
     if rank == 0:
         if times:
             summary["median_step_s"] = float(np.median(times))
