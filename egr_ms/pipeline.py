@@ -23,7 +23,8 @@ Stages, in order:
   (``demos/pretrain/``, ``base/policy.pt``; ``egr_ms.train.base``). It always checks, and rebuilds a stale base;
 - ``train``: vanilla, ModDrop, EGR and the two ablations fine-tuned from the base (``train/<method>/policy.pt``,
   ``metrics.csv``);
-- ``eval``: Suite 1 and Suite 2 of each (``eval/<method>/suite1.jsonl``, ``suite2.jsonl``);
+- ``eval``: Suite 1 and Suite 2 of each (``eval/<method>/suite1.jsonl``, ``suite2.jsonl``), and of the base
+  itself (``eval/base/``, method ``base``, once for every seed);
 - ``probe``: Suite 1 of each method under Gaussian blur, a corruption none trains with (``probe/<method>/``);
 - ``bench_train``: training-step and inference-time ratios of the methods (``bench_train.json``);
 - ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs), the
@@ -160,6 +161,11 @@ def base_of(out: Path) -> dict:
     return json.loads(path.read_text())
 
 
+# The base evaluated beside the study's runs, under every regime (how entangled a vanilla base is before any method
+# fine-tunes it): run and method name "base", in eval/base/ and probe/base/, once for every training seed
+BASE_RUN = "base"
+
+
 # a stage's work per run: command(run) -> argv of ``python`` (None: the run is done), and finish(run), called once
 # the run's process has succeeded (say, to write its done.json)
 Command = Callable[[str], "list[str] | None"]
@@ -219,7 +225,9 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
                 futures.append(pool.submit(run, i + 1, name))
         return stage, name, code
 
-    longest_first = sorted(profile.runs, key=lambda n: -step_cost(profile.runs[n]))  # stable: ties keep their order
+    names = list(profile.runs) + ([BASE_RUN] if (out / "base.json").exists() else [])
+    # stable: ties keep their order; the base trains in the pretrain stage and only evaluates here, so it goes last
+    longest_first = sorted(names, key=lambda n: -step_cost(profile.runs[n]) if n in profile.runs else 0.0)
     first_stages_queued = threading.Event()
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
         futures.extend(pool.submit(run, 0, name) for name in longest_first)
@@ -243,6 +251,8 @@ def _train_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
     base = base_of(out)
 
     def command(name: str):
+        if name == BASE_RUN:  # trained by the pretrain stage
+            return None
         run_dir = out / "train" / name
         if (run_dir / "policy.pt").exists():
             from egr_ms.train.checkpoint import load_checkpoint
@@ -276,7 +286,9 @@ def _eval_job(out: Path, profile: Profile, stage: str, flags: list[str], done: d
         if (out / stage / name / "done.json").exists():
             return None
         # the method's name, not the run's: records say which method, and train_seed which seed
-        return ["-m", "egr_ms.eval", "--ckpt", f"{profile.runs[name]}={out / 'train' / name / 'policy.pt'}",
+        ckpt = (f"{BASE_RUN}={base_of(out)['path']}" if name == BASE_RUN else
+                f"{profile.runs[name]}={out / 'train' / name / 'policy.pt'}")
+        return ["-m", "egr_ms.eval", "--ckpt", ckpt,
                 "--regime", "all",
                 *flags, "--benchmark", str(out / "benchmark"), "--out", str(out / stage / name), "--no-report",
                 "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else []),
@@ -340,6 +352,7 @@ def stage_report(out: Path, profile: Profile) -> Path:
 
     # every run of this seed in the folder, whichever --methods call made it (the ablations' shard at seed 0)
     runs = profile.shard_runs([d.name for d in (out / "eval").glob("*")] + list(profile.runs))
+    runs += [BASE_RUN] if (out / "eval" / BASE_RUN / "done.json").exists() else []  # every shard's reference
     report = out / _report_dir(profile)
     # finished runs only: a shard evaluating beside this one has partial records
     results = [out / "eval" / m for m in runs if (out / "eval" / m / "done.json").exists()]

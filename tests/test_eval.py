@@ -467,3 +467,24 @@ def test_suite1_over_seeds_averages_each_segment_over_its_seeds(tmp_path):
     rows, _ = report.suite1_rows(recs)
     assert rows[0]["Full MSE"] == tables.format_mse(*stats.mean_se(f))
     assert rows[0]["Shift"].startswith("0.0050")
+
+
+def test_the_base_is_a_row_of_its_own_and_changes_no_claim(tmp_path):
+    """The base evaluated as run and method "base" (the pipeline's eval/base): a column of the headline tables and
+    a row of the report, while the claims still compare EGR with vanilla."""
+    from egr_ms.eval.study import study_markdown
+
+    _fixtures(tmp_path)
+    (tmp_path / "base").mkdir()
+    for suite in ("suite1.jsonl", "suite2.jsonl"):
+        rows = [json.loads(line) for line in (tmp_path / "vanilla" / suite).read_text().splitlines()]
+        (tmp_path / "base" / suite).write_text("".join(json.dumps(r | dict(method="base", ckpt_id="id_b")) + "\n"
+                                                       for r in rows))
+    without = study_markdown([tmp_path / "vanilla", tmp_path / "egr"], inference_ratio=1.02)
+    md = study_markdown([tmp_path / "vanilla", tmp_path / "base", tmp_path / "egr"], inference_ratio=1.02)
+    rows = {r[0]: r for r in _md_rows(md)}
+    assert rows["NAV / Clean"][2:] == ["25.0", "25.0", "75.0", "42.3 / 40.0 / 40.9"]  # vanilla, base, egr
+    claims = lambda text: text[text.index("## The paper's claims"):]  # noqa: E731
+    assert claims(md) == claims(without)
+    rendered = report.render([tmp_path / "vanilla", tmp_path / "base", tmp_path / "egr"], tmp_path / "rep")
+    assert "base" in rendered["md"].read_text()

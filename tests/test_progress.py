@@ -304,3 +304,43 @@ def test_publish_leaves_out_runs_not_yet_finished(tmp_path):
     (out / "eval" / "vanilla" / "done.json").write_text("{}")
     copies = {c.relative_to(results).as_posix() for c in pipeline.publish(out, results)}
     assert copies == {"train/vanilla/metrics.csv", "eval/vanilla/suite1.jsonl", "eval/vanilla/done.json"}
+
+
+def test_the_base_is_evaluated_beside_the_runs_and_trained_by_none_of_them(tmp_path, monkeypatch):
+    """With base.json, the queue evaluates and probes the base (run and method "base") once, after the runs'
+    trainings; no training is started for it."""
+    import subprocess
+    from dataclasses import replace
+
+    started = []
+    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: started.append(argv) or
+                        subprocess.CompletedProcess(argv, 0))
+    (tmp_path / "base.json").write_text(json.dumps(dict(path="BASE.pt", weights="0123456789abcdef")))
+    profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "egr"))
+    pipeline.stage_runs(tmp_path, profile, ["train", "eval", "probe"])
+    stages = [(a[2], a[a.index("--out") + 1].split("/")[-1]) for a in started]
+    assert ("egr_ms.train", "base") not in stages and stages.count(("egr_ms.eval", "base")) == 2  # eval, probe
+    ckpts = [a[a.index("--ckpt") + 1] for a in started if a[a.index("--out") + 1].endswith("/base")]
+    assert ckpts == ["base=BASE.pt"] * 2
+    assert (tmp_path / "eval" / "base" / "done.json").exists() and (tmp_path / "probe" / "base" / "done.json").exists()
+    started.clear()
+    pipeline.stage_runs(tmp_path, profile, ["train", "eval", "probe"])  # again: the base's evaluations are done
+    assert started and not [a for a in started if a[a.index("--out") + 1].endswith("/base")]
+
+
+def test_every_shards_report_has_the_base_beside_its_runs(tmp_path, monkeypatch):
+    from dataclasses import replace
+
+    from egr_ms.eval import report, study
+
+    calls = []
+    monkeypatch.setattr(report, "render", lambda results, out: calls.append((sorted(p.name for p in results),
+                                                                             out)) or {"md": out / "report.md"})
+    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
+    for run in ("vanilla", "vanilla_seed1", "base"):
+        (tmp_path / "eval" / run).mkdir(parents=True)
+        (tmp_path / "eval" / run / "done.json").write_text("{}")
+    smoke = PROFILES["smoke"]
+    pipeline.stage_report(tmp_path, replace(smoke, train=replace(smoke.train, seed=1), methods=("vanilla",)))
+    assert (["base", "vanilla_seed1"], tmp_path / "report" / "seed1") in calls
+    assert (["base", "vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds") in calls
