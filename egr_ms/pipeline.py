@@ -3,12 +3,15 @@
 Usage:
     python -m egr_ms.pipeline [--profile quick|smoke|paper] [--out runs/<profile>] [--force] [--stages a,b]
                               [--results results/<profile>] [--quiet] [--train-seed K] [--methods a,b]
+                              [--with-published]
 
 Seeds as shards: ``--train-seed K`` trains and evaluates every run (``--methods``: a subset of the study's methods)
 with training seed K (initialisation, batch and noise draws; the same demos and benchmark) in
 ``train/<method>_seed<K>``, ``eval/...`` and ``probe/...`` (K = 0: ``<method>``), reports it in ``report/seed<K>``
-and publishes its small files beside the other seeds'. Shards of one run folder can run one after another on one
-machine or on several machines whose ``<stage>/<method>_seed<K>`` folders are then copied into one.
+and publishes its small files beside the other seeds'. Shards run one after another in one folder, side by side
+as jobs of ``python -m egr_ms.launch`` (SLURM, or submitit's local executor) in one shared folder, or on machines of
+their own that each publish into one results folder (publishing merges; ``--stages report --with-published`` then
+reports every published seed with the run folder's own).
 
 Stages, in order:
 - ``sensors``: the contact sheet of every sensor (``sensors.png``);
@@ -30,9 +33,10 @@ Stages, in order:
 - ``report``: the paper's tables and bar charts over all methods (``report/report.md``, ``.tex``, PNGs), the
   headline beside the paper's numbers with a verdict on each claim (``report/study.md``), and the training curves
   of every method (``report/training_curves.png``: L_flow, L_inv, L_suff and lr against the step);
-- ``publish``: copies the run's small files (tables, records, logs of numbers, plots; no demos, checkpoints or
-  snapshots) to ``results/<profile>/`` (``--results``), the folder the repository commits, and removes what an
-  earlier publish put there that the run no longer has (``published.txt``). It always runs.
+- ``publish``: merges the run's small files (tables, records, logs of numbers, plots; no demos, checkpoints or
+  snapshots) into ``results/<profile>/`` (``--results``), the folder the repository commits: it adds and updates,
+  never deletes another shard's runs, and refuses a run published before with other content unless ``--force``
+  (``egr_ms.publish``; ``published.json`` lists every run with its profile and commit). It always runs.
 ``train``, ``eval`` and ``probe`` work per run; those of them that are due run as one queue of
 ``profile.parallel_runs`` processes, each run's evaluation as soon as its own training ends (the cheap trainings'
 evaluations fill the core EGR's longer training leaves free; ``stages.json`` times them together, as
@@ -53,9 +57,10 @@ from dataclasses import asdict, replace
 from pathlib import Path
 
 from egr_ms.choices import check_choice
-from egr_ms.fileio import write_json
+from egr_ms.fileio import file_lock, write_json
 from egr_ms.methods import step_cost
 from egr_ms.profiles import STUDY_METHODS, Profile, get_profile
+from egr_ms.publish import PROGRESS_FILE, RUN_FOLDERS, PublishConflict, publish
 
 
 def stage_sensors(out: Path, profile: Profile) -> Path:
@@ -166,6 +171,8 @@ def base_of(out: Path) -> dict:
 BASE_RUN = "base"
 
 
+RUN_LOCK = ".lock"  # out/<stage>/<run>/.lock: held while a job works on that run
+
 # a stage's work per run: command(run) -> argv of ``python`` (None: the run is done), and finish(run), called once
 # the run's process has succeeded (say, to write its done.json)
 Command = Callable[[str], "list[str] | None"]
@@ -199,11 +206,16 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
 
     def run(i: int, name: str) -> tuple[str, str, int]:
         stage = stages[i]
+        folder = out / stage / name
+        # a shard beside this one (another job of the launcher) may be doing this very run (the base's evaluation):
+        # wait for it, then find it done
+        with file_lock(folder / RUN_LOCK):
+            return work(i, stage, name, folder)
+
+    def work(i: int, stage: str, name: str, folder: Path) -> tuple[str, str, int]:
         command, finish = jobs[stage]
         argv, code = command(name), 0
         if argv is not None:
-            folder = out / stage / name
-            folder.mkdir(parents=True, exist_ok=True)
             label = name if len(stages) == 1 else f"{stage} {name}"
             progress_files[label] = folder / PROGRESS_FILE
             progress_files[label].unlink(missing_ok=True)
@@ -216,7 +228,7 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
             tqdm.write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
                        f"{(time.perf_counter() - t0) / 60:.1f} min")
         if code == 0:
-            if finish is not None:
+            if finish is not None and argv is not None:  # a run found done was finished when it was done
                 finish(name)
             if i + 1 < len(stages):  # queued before this future ends, so "all done" below cannot come early
                 # behind every run's first stage: a run whose training is done (skipped at once) must not put its
@@ -292,10 +304,13 @@ def _eval_job(out: Path, profile: Profile, stage: str, flags: list[str], done: d
                 "--regime", "all",
                 *flags, "--benchmark", str(out / "benchmark"), "--out", str(out / stage / name), "--no-report",
                 "--quiet", *(["--segments", str(e.segments_per_kind)] if e.segments_per_kind else []),
+                *(["--kinds", ",".join(e.kinds)] if e.kinds else []),
                 *(["--train-data", str(train_data)] if train_data.is_dir() else [])]
 
     def finish(name: str) -> None:
-        write_json(out / stage / name / "done.json", done)
+        from egr_ms.train.base import git_commit
+
+        write_json(out / stage / name / "done.json", done | {"commit": git_commit()})  # publish's code version
 
     return command, finish
 
@@ -307,7 +322,8 @@ def _suites_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
     """Suite 1 and Suite 2 of every trained method."""
     e = profile.evaluation
     flags = ["--suite", "all", "--trials", str(e.trials), "--num-envs", str(e.num_envs), "--vector", "sync"]
-    return _eval_job(out, profile, "eval", flags, dict(trials=e.trials, segments_per_kind=e.segments_per_kind))
+    return _eval_job(out, profile, "eval", flags, dict(trials=e.trials, segments_per_kind=e.segments_per_kind,
+                                                        **({"kinds": list(e.kinds)} if e.kinds else {})))
 
 
 def _probe_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
@@ -330,6 +346,7 @@ def stage_probe(out: Path, profile: Profile) -> Path:
 # that evaluations fill the cores the shorter trainings leave free
 RUN_JOBS: dict[str, Callable[[Path, Profile], tuple[Command, Finish]]] = {
     "train": _train_job, "eval": _suites_job, "probe": _probe_job}
+assert tuple(RUN_JOBS) == RUN_FOLDERS  # publishing groups a run's files by these folders
 
 
 def stage_runs(out: Path, profile: Profile, stages: list[str]) -> Path:
@@ -345,7 +362,10 @@ def stage_bench_train(out: Path, profile: Profile) -> Path:
     return write_json(out / "bench_train.json", bench_train())
 
 
-def stage_report(out: Path, profile: Profile) -> Path:
+def stage_report(out: Path, profile: Profile, published: Path | None = None) -> Path:
+    """This shard's report and verdicts; with several shards' runs (in the run folder, and with ``published``
+    also those already published there by other machines) ``report/all_seeds`` over all of them. A run found in
+    both places must hold the same records (``eval.report.load_records`` refuses otherwise)."""
     from egr_ms.eval.report import render
     from egr_ms.eval.study import write_study
     from egr_ms.eval.tables import training_curves
@@ -353,7 +373,7 @@ def stage_report(out: Path, profile: Profile) -> Path:
     # every run of this seed in the folder, whichever --methods call made it (the ablations' shard at seed 0)
     runs = profile.shard_runs([d.name for d in (out / "eval").glob("*")] + list(profile.runs))
     runs += [BASE_RUN] if (out / "eval" / BASE_RUN / "done.json").exists() else []  # every shard's reference
-    report = out / _report_dir(profile)
+    report = out / report_dir(profile)
     # finished runs only: a shard evaluating beside this one has partial records
     results = [out / "eval" / m for m in runs if (out / "eval" / m / "done.json").exists()]
     bench = out / "bench_train.json"
@@ -367,64 +387,19 @@ def stage_report(out: Path, profile: Profile) -> Path:
     if probe:
         render(probe, report / "probe")
     every_seed = sorted(d for d in (out / "eval").glob("*") if (d / "done.json").exists())
-    if len(every_seed) > len(results):  # other shards beside this one: a report and verdicts over all of them too
+    if published is not None:
+        every_seed += sorted(d for d in (published / "eval").glob("*") if (d / "done.json").exists())
+    if len({d.name for d in every_seed}) > len(results):  # other shards: a report and verdicts over all of them
         render(every_seed, out / "report" / "all_seeds")
         write_study(every_seed, out / "report" / "all_seeds", ratio)
     return Path(render(results, report)["md"])
 
 
-def _report_dir(profile: Profile) -> str:
+def report_dir(profile: Profile) -> str:
     """The shard's report folder: ``report`` at training seed 0, ``report/seed<K>`` at seed K (one seed's runs).
     When shards of several seeds share the run folder, ``report/all_seeds`` covers every one of them, with the
     tables over seeds (``eval.report.seed_rows``)."""
     return f"report/{profile.shard}" if profile.shard else "report"
-
-
-PUBLISHED = {".json", ".jsonl", ".csv", ".md", ".tex", ".png", ".txt"}
-PUBLISH_MAX_BYTES = 2_000_000
-UNPUBLISHED = {"demos", "benchmark"}  # big, and rebuilt by the stages (the benchmark also ships in the package)
-PROGRESS_FILE = "progress.json"  # a run's live progress (_run_methods): not a result
-
-
-PUBLISH_MANIFEST = "published.txt"
-
-
-def _unfinished_run(out: Path, rel: Path) -> bool:
-    """A file of a run still training or evaluating (``train/<run>/`` without ``policy.pt``, ``eval/<run>/`` or
-    ``probe/<run>/`` without ``done.json``): not a result yet (say, a shard running beside this one)."""
-    if len(rel.parts) < 3 or rel.parts[0] not in RUN_JOBS:
-        return False
-    return not (out / rel.parts[0] / rel.parts[1] / ("policy.pt" if rel.parts[0] == "train" else "done.json")).exists()
-
-
-def publish(out: Path, results: Path) -> list[Path]:
-    """Copy the small result files of the run in ``out`` to ``results`` (same layout), leaving out runs not yet
-    finished; returns the copies.
-
-    ``results/published.txt`` lists what was copied; a file an earlier publish copied that this run no longer has
-    is removed, so ``results`` is exactly the run's (files put there by hand are left alone)."""
-    import shutil
-
-    from egr_ms.fileio import atomic_path
-
-    manifest = results / PUBLISH_MANIFEST
-    before = set(manifest.read_text().splitlines()) if manifest.exists() else set()  # one path a line
-    copies = []
-    for src in sorted(out.rglob("*")):
-        rel = src.relative_to(out)
-        if (not src.is_file() or src.suffix not in PUBLISHED or rel.parts[0] in UNPUBLISHED or src.name == PROGRESS_FILE
-                or src.stat().st_size > PUBLISH_MAX_BYTES or _unfinished_run(out, rel)):
-            continue
-        dst = results / rel
-        dst.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(src, dst)
-        copies.append(dst)
-    now = [c.relative_to(results).as_posix() for c in copies]
-    for stale in sorted(before - set(now)):
-        (results / stale).unlink(missing_ok=True)
-    with atomic_path(manifest) as tmp:
-        tmp.write_text("".join(f"{r}\n" for r in now))
-    return copies
 
 
 def _task_strips(profile: Profile) -> list[str]:
@@ -446,7 +421,7 @@ STAGES: dict[str, tuple[Callable[[Profile], list[str]] | None, Callable[[Path, P
     "eval": (lambda p: [f"eval/{m}/done.json" for m in p.runs], stage_eval),
     "probe": (lambda p: [f"probe/{m}/done.json" for m in p.runs], stage_probe),
     "bench_train": (lambda p: ["bench_train.json"], stage_bench_train),
-    "report": (lambda p: [f"{_report_dir(p)}/report.md", f"{_report_dir(p)}/study.md"], stage_report),
+    "report": (lambda p: [f"{report_dir(p)}/report.md", f"{report_dir(p)}/study.md"], stage_report),
     "publish": (None, None),  # always runs, see main()
 }
 
@@ -485,6 +460,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--stages", default=None, help="comma-separated subset of the stages (default: all)")
     parser.add_argument("--results", default=None, help="where publish copies the small files "
                                                         "(default results/<profile>)")
+    parser.add_argument("--with-published", action="store_true",
+                        help="report: cover also the finished runs published in --results (other machines' "
+                             "shards) in report/all_seeds; a run in both places must hold the same records")
     parser.add_argument("--train-seed", type=int, default=0,
                         help="training seed K of this shard: every run trains with seed K, in train/<method>_seed<K> "
                              "(K = 0: train/<method>); the demos and benchmark are the same for every seed")
@@ -512,12 +490,14 @@ def main(argv: list[str] | None = None) -> dict:
     # a --methods call beside the profile's own (the ablations' shard) times its stages under its own key
     tag = shard + (f"[{','.join(profile.methods)}]" if args.methods else "")
     summary = {}
+    results = Path(args.results or f"results/{profile.name}")
 
     def due(name: str) -> bool:
         outputs = STAGES[name][0]
         # the report also follows new runs: a --methods call (say, the ablations) joins its seed's existing report
         stale = name == "report" and any(summary.get(s, ("",))[0].startswith("ran") for s in RUN_JOBS)
         stale = stale or name == "pretrain" and not _base_current(out, profile)  # code or recipe changed since
+        stale = stale or name == "report" and args.with_published  # other machines' runs may have been published
         return (chosen is None or name in chosen) and (args.force or stale or not all((out / f).exists()
                                                                                       for f in outputs(profile)))
 
@@ -525,9 +505,11 @@ def main(argv: list[str] | None = None) -> dict:
         if chosen is not None and name not in chosen or name in summary:
             continue
         if name == "publish":
-            results = Path(args.results or f"results/{profile.name}")
             summary[name] = ("ran", 0.0, results)
-            print(f"published {len(publish(out, results))} files to {results}")
+            try:
+                print(f"published {len(publish(out, results, force=args.force))} files to {results}")
+            except PublishConflict as e:
+                parser.exit(2, f"error: {e}\n")
             continue
         if not due(name):
             targets = [out / f for f in outputs(profile)]
@@ -539,15 +521,18 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"[{time.strftime('%H:%M:%S')}] stage {label} ({list(STAGES).index(name) + 1}/{len(STAGES)})", flush=True)
         if name == "pretrain":
             path = stage_pretrain(out, profile, rebuild=args.force)
+        elif name == "report" and args.with_published:
+            path = run(out, profile, published=results)
         else:
             path = stage_runs(out, profile, group) if len(group) > 1 else run(out, profile)
         wall = time.perf_counter() - t0
         for s in group:
             summary[s] = ("ran" if len(group) == 1 else f"ran ({label})", wall, out / s if len(group) > 1 else path)
         print(f"[{time.strftime('%H:%M:%S')}] stage {label} done in {wall / 60:.1f} min", flush=True)
-        times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
-        # wall time of the run that finished the stage (a resumed stage counts its last run only)
-        write_json(out / "stages.json", times | {label + tag: round(wall, 1)})
+        with file_lock(out / ".stages.lock"):  # shards of one run folder write it one at a time
+            times = json.loads((out / "stages.json").read_text()) if (out / "stages.json").exists() else {}
+            # wall time of the run that finished the stage (a resumed stage counts its last run only)
+            write_json(out / "stages.json", times | {label + tag: round(wall, 1)})
     print(f"\n{'stage':<12} {'status':<28} {'wall s':>8}  output")
     for name, (status, wall, path) in summary.items():
         print(f"{name:<12} {status:<28} {wall:8.1f}  {path}")
@@ -561,7 +546,7 @@ def main(argv: list[str] | None = None) -> dict:
         for task_id, sps in json.loads(tasks.read_text()).items():
             print(f"  {task_id:<24} {sps:6.1f} steps/s")
     # this shard's verdicts, or those over every shard in the run folder when there are several
-    study = next((f for f in (out / "report" / "all_seeds" / "study.md", out / _report_dir(profile) / "study.md")
+    study = next((f for f in (out / "report" / "all_seeds" / "study.md", out / report_dir(profile) / "study.md")
                   if f.exists()), None)
     if study is not None:
         print(f"\n{study}:\n" + study.read_text())

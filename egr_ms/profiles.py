@@ -64,6 +64,7 @@ class EvalConfig:
     trials: int = 20  # Suite 2 rollouts per (segment, regime) (paper: 20)
     segments_per_kind: int | None = None  # None: every benchmark segment; K: K per kind, spread over the tasks
     num_envs: int = 2  # Suite 2 trials in flight per evaluation process
+    kinds: tuple[str, ...] | None = None  # None: every segment kind (NAV, MAN, touch); the tiny profile: MAN only
 
 
 # The policies the study trains: name -> ``python -m egr_ms.train`` flags, from the method registry (the paper's
@@ -139,12 +140,12 @@ CPU_TRAIN = TrainConfig(steps=5_000, batch_size=32, lr=1e-3, warmup_steps=100, n
 
 
 # Fine-tuning from the base (the paper's protocol): every method starts from the base's weights, tokenizer and
-# normalisers. 1,200 steps at lr 3e-4 (10% of the base's lr, a 50-step warmup) are the pilot's (issue 26: NAV
+# normalisers. 1,200 steps at lr 3e-4 (0.3x the base's lr, a 50-step warmup) are the pilot's (issue 26: NAV
 # SingleUseful Ratio +73%, MAN UsefulOnly +28% for vanilla), not yet a curve of fine-tuning steps
 CPU_FINETUNE = replace(CPU_TRAIN, steps=1_200, lr=3e-4, warmup_steps=50)
-# The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps (the
-# pilot's base beat every from-scratch seed's Clean MSE: NAV 0.0117 against 0.0148-0.0291), not yet a curve of
-# base steps against Clean success
+# The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps, 58 min
+# on 2 cores (results/base/curve: Clean success of its snapshots at 2,000-8,000 steps; MAN has flattened by 6,000,
+# NAV still rises at 8,000, so the next build, which issue 27's moves of the hashed sources force, takes more)
 CPU_PRETRAIN = PretrainConfig(episodes=60, seed=20_000, train=replace(CPU_TRAIN, steps=8_000))
 
 SMOKE_TRAIN = replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0)
@@ -167,6 +168,12 @@ PROFILES: dict[str, Profile] = {
                      pretrain=PretrainConfig(episodes=2, seed=20_000, train=SMOKE_TRAIN),
                      train=replace(SMOKE_TRAIN, steps=20, warmup_steps=2, ckpt_every=10, lr=3e-4),
                      evaluation=EvalConfig(trials=1, segments_per_kind=1, num_envs=1), parallel_runs=2),
+    # smaller still, for the plumbing (the launcher's test, a first try of a cluster): one demo per task for the
+    # base and for fine-tuning, one MAN segment evaluated under each of its regimes
+    "tiny": Profile("tiny", demos=replace(DemoConfig(), train_episodes=1, eval_episodes=1),
+                    pretrain=PretrainConfig(episodes=1, seed=20_000, train=replace(SMOKE_TRAIN, steps=10)),
+                    train=replace(SMOKE_TRAIN, steps=10, warmup_steps=2, ckpt_every=5, lr=3e-4),
+                    evaluation=EvalConfig(trials=1, segments_per_kind=1, num_envs=1, kinds=("MAN",)), parallel_runs=2),
 }
 
 

@@ -7,8 +7,10 @@ Usage:
         --curve "recovery data" plain=runs/diag/eval_a dart=runs/diag/eval_b
 
 Each point is one evaluation folder (``python -m egr_ms.eval --regime Clean``): its Suite 2 Clean records, pooled
-over segments and trials. Numeric x values draw lines, others bars. Writes ``OUT/<curve>.png`` (NAV, MAN approach,
-MAN in contact and touch success with Wilson 95% intervals; NAV median closest distance) and ``OUT/curves.md``.
+over segments and trials, and where the folder has Suite 1 Clean records with a constant baseline, the segments whose
+``mse_full`` is below ``mse_const``. Numeric x values draw lines, others bars. Writes ``OUT/<curve>.png`` (NAV, MAN
+approach, MAN in contact and touch success with Wilson 95% intervals; NAV median closest distance; Suite 1 segments
+below the constant) and ``OUT/curves.md``.
 """
 
 from __future__ import annotations
@@ -20,7 +22,7 @@ import numpy as np
 
 from egr_ms.eval import stats, tables
 from egr_ms.eval.report import in_group
-from egr_ms.eval.results import SUITE2_FILE, read_jsonl
+from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
 
 GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
 
@@ -35,6 +37,8 @@ def point(folder: Path) -> dict:
         rs = [r for r in recs if in_group(r, g)]
         out[g] = (sum(bool(r["success"]) for r in rs), len(rs))
     out["nav_dist"] = float(np.median([r["dist"] for r in recs if r["kind"] == "NAV"]))
+    s1 = [r for r in read_jsonl(folder / SUITE1_FILE) if r["regime"] == "Clean" and r.get("mse_const") is not None]
+    out["below_const"] = (sum(r["mse_full"] < r["mse_const"] for r in s1), len(s1))
     return out
 
 
@@ -46,7 +50,8 @@ def plot(name: str, xs: list[str], points: list[dict], path: Path) -> None:
 
     numeric = all(x.replace(".", "", 1).isdigit() for x in xs)
     pos = [float(x) for x in xs] if numeric else list(range(len(xs)))
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.6))
+    suite1 = any(p["below_const"][1] for p in points)
+    fig, axes = plt.subplots(1, 3 if suite1 else 2, figsize=(14 if suite1 else 10, 3.6))
     for k, g in enumerate(GROUPS):
         rates, lo, hi = [], [], []
         for p in points:
@@ -70,10 +75,19 @@ def plot(name: str, xs: list[str], points: list[dict], path: Path) -> None:
     else:
         axes[1].bar(pos, dist)
     axes[1].set_ylabel("NAV median closest distance (m)")
+    if suite1:
+        below = [100 * b / n if n else np.nan for b, n in (p["below_const"] for p in points)]
+        if numeric:
+            axes[2].plot(pos, below, marker="o")
+        else:
+            axes[2].bar(pos, below)
+        axes[2].axhline(80, color="grey", lw=0.8, ls="--")  # issue 26's target
+        axes[2].set_ylim(0, 100)
+        axes[2].set_ylabel("Suite 1 segments below mse_const (%)")
     for ax in axes:
         ax.set_xlabel(name)
         ax.set_xticks(pos, xs)
-    fig.suptitle(f"vanilla, quick profile, Clean: {name}")
+    fig.suptitle(f"quick profile, Clean: {name}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
@@ -86,7 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    header = ["curve", "x", *[f"{g} SR" for g in GROUPS], "NAV closest (m)", "records"]
+    header = ["curve", "x", *[f"{g} SR" for g in GROUPS], "NAV closest (m)", "Suite 1 < const", "records"]
     rows = []
     for name, *specs in args.curve:
         if not specs or any("=" not in s for s in specs):
@@ -96,7 +110,8 @@ def main(argv: list[str] | None = None) -> None:
         plot(name, list(xs), points, out / f"{name.replace(' ', '_')}.png")
         for x, f, pt in zip(xs, folders, points, strict=True):
             rows.append({"curve": name, "x": x, **{f"{g} SR": tables.format_fraction(*pt[g]) for g in GROUPS},
-                         "NAV closest (m)": f"{pt['nav_dist']:.2f}", "records": f})
+                         "NAV closest (m)": f"{pt['nav_dist']:.2f}",
+                         "Suite 1 < const": tables.format_fraction(*pt["below_const"]), "records": f})
     tables.write_atomic(out / "curves.md", tables.markdown_table(header, rows) + "\n")
     print(tables.markdown_table(header, rows))
 

@@ -6,7 +6,7 @@ import os
 import cv2
 import pytest
 
-from egr_ms import pipeline
+from egr_ms import pipeline, publish
 from egr_ms.envs import contact_sheet, evidence_strip
 from egr_ms.profiles import PROFILES
 
@@ -45,16 +45,21 @@ def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files
     (out / "train" / "egr" / "metrics.csv").write_text("step,loss\n")
     (out / "demos" / "train").mkdir(parents=True)
     (out / "demos" / "train" / "summary.json").write_text("{}")
-    (out / "report" / "big.png").write_bytes(b"0" * (pipeline.PUBLISH_MAX_BYTES + 1))
+    (out / "report" / "big.png").write_bytes(b"0" * (publish.MAX_BYTES + 1))
     summary = pipeline.main(["--out", str(out), "--results", str(results)])
     assert {status for name, (status, _, _) in summary.items() if name != "publish"} == {"skipped (done)"}
     published = {p.relative_to(results).as_posix() for p in results.rglob("*") if p.is_file()}
     assert {"bench_env.json", "eval/egr/done.json", "report/study.md", "train/egr/metrics.csv"} <= published
     assert not any(p.startswith(("demos/", "benchmark/")) or p.endswith((".pt", "big.png")) for p in published)
-    # a re-run whose run no longer has a file removes the stale copy, but not a file put there by hand
+    # a re-run whose run no longer has a file is refused (nothing changes); --force replaces the run's files, and
+    # leaves a file put there by hand
     (out / "train" / "egr" / "metrics.csv").unlink()
     (results / "NOTES.md").write_text("mine")
-    pipeline.main(["--out", str(out), "--results", str(results), "--stages", "publish"])
+    with pytest.raises(SystemExit) as e:
+        pipeline.main(["--out", str(out), "--results", str(results), "--stages", "publish"])
+    assert e.value.code == 2 and "train/egr/metrics.csv (not in" in capsys.readouterr().err
+    assert (results / "train" / "egr" / "metrics.csv").exists()
+    pipeline.main(["--out", str(out), "--results", str(results), "--stages", "publish", "--force"])
     assert not (results / "train" / "egr" / "metrics.csv").exists() and (results / "NOTES.md").exists()
     assert (results / "report" / "study.md").exists()
 

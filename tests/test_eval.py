@@ -488,3 +488,20 @@ def test_the_base_is_a_row_of_its_own_and_changes_no_claim(tmp_path):
     assert claims(md) == claims(without)
     rendered = report.render([tmp_path / "vanilla", tmp_path / "base", tmp_path / "egr"], tmp_path / "rep")
     assert "base" in rendered["md"].read_text()
+
+
+def test_report_names_a_run_that_lacks_segments_others_have(tmp_path, caplog):
+    """vanilla seed 1 has 4 of the 6 NAV segments: every NAV comparison shrinks to 4, and the report and the console
+    say which run lacks which segments; complete runs raise no such row."""
+    gaps = {("vanilla", 1, 4), ("vanilla", 1, 5)}
+    recs = [dict(suite=2, ckpt_id=f"id_{m}_{k}", ckpt=f"{m}{k}.pt", method=m, train_seed=k, segment=f"nav{i}",
+                 kind="NAV", regime="Clean", trial=0, success=m == "egr", ec=None, dist=0.1)
+            for m in ("vanilla", "egr") for k in (0, 1) for i in range(6) if (m, k, i) not in gaps]
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    with caplog.at_level("WARNING"):
+        rows = _md_rows(report.render([tmp_path / "r"], tmp_path / "rep")["md"].read_text())
+    assert ["2", "NAV / Clean", "vanilla seed 1", "2 of 6", "nav4, nav5"] in rows
+    assert "vanilla seed 1 lacks 2 of 6 segments of Suite 2, NAV / Clean" in caplog.text
+    assert [r for r in rows if r[:3] == ["NAV / Clean", "EGR vs vanilla", "2 / 2"]][0][3] == "4"  # n_seg over seeds
+    assert report.incomplete_runs([r for r in recs if r["method"] == "egr"], "2") == []

@@ -202,6 +202,10 @@ def test_every_registered_method_resolves_and_its_flags_train_it_under_its_name(
         assert callable(methods.get_method(m.trains or name).resolve_loss())
         _, cfg, _, out = parse_config([*flags, "--profile", "smoke"])
         assert cfg.method == (m.trains or name) and out == f"runs/smoke/train/{name}"
+        # the ablations train what their names say, written out here rather than read back from the registry
+        gating, gate = dict(egr_uniform=("uniform", "evidence"), egr_contact=("evidence", "contact")).get(
+            name, ("evidence", "evidence"))
+        assert (cfg.egr.gating, cfg.egr.gate) == (gating, gate), name
 
 
 @pytest.fixture

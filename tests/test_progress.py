@@ -145,6 +145,39 @@ def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monke
                        (["vanilla", "vanilla_seed1"], tmp_path / "report" / "all_seeds")]  # verdicts over all seeds
 
 
+def test_a_clone_adds_its_shard_to_the_published_study(tmp_path, monkeypatch):
+    """A clone holds seed 0 published (results/) and runs seed 1: --with-published reports both seeds in
+    report/all_seeds; a run in both places with other records is refused."""
+    import json
+    from dataclasses import replace
+
+    from egr_ms.eval import study
+
+    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
+    out, results = tmp_path / "run", tmp_path / "results"
+    rec = dict(suite=2, method="vanilla", segment="nav0", kind="NAV", regime="Clean", trial=0, success=True, ec=None,
+               dist=0.1)
+    for folder, run, seed in ((results, "vanilla", 0), (out, "vanilla_seed1", 1)):
+        (folder / "eval" / run).mkdir(parents=True)
+        (folder / "eval" / run / "done.json").write_text("{}")
+        (folder / "eval" / run / "suite2.jsonl").write_text(json.dumps(rec | dict(ckpt_id=f"c{seed}", train_seed=seed))
+                                                            + "\n")
+    smoke = PROFILES["smoke"]
+    seed1 = replace(smoke, train=replace(smoke.train, seed=1), methods=("vanilla",))
+    pipeline.stage_report(out, seed1)
+    assert not (out / "report" / "all_seeds").exists()  # the run folder alone holds one seed
+    pipeline.stage_report(out, seed1, published=results)
+    md = (out / "report" / "all_seeds" / "report.md").read_text()
+    assert "| vanilla | 0 | c0 |" in md and "| vanilla | 1 | c1 |" in md
+    # the same run in both places, with another record: refused
+    (out / "eval" / "vanilla").mkdir()
+    (out / "eval" / "vanilla" / "done.json").write_text("{}")
+    (out / "eval" / "vanilla" / "suite2.jsonl").write_text(json.dumps(rec | dict(ckpt_id="c0", train_seed=0,
+                                                                                  success=False)) + "\n")
+    with pytest.raises(ValueError, match=r"disagree on the record .* \(fields \['success'\]\)"):
+        pipeline.stage_report(out, seed1, published=results)
+
+
 def test_the_ablations_shard_joins_its_seeds_report_profile_record_and_timings(tmp_path, monkeypatch):
     """``--methods augment,egr_contact`` at seed 0 beside the paper's three: seed 0's report covers all five runs
     (not the ablations alone), profile.json lists the union of the methods, and stages.json times the call under
@@ -313,8 +346,8 @@ def test_the_base_is_evaluated_beside_the_runs_and_trained_by_none_of_them(tmp_p
     from dataclasses import replace
 
     started = []
-    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: started.append(argv) or
-                        subprocess.CompletedProcess(argv, 0))
+    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: (argv[0] != "git" and started.append(argv)) or
+                        subprocess.CompletedProcess(argv, 0))  # git: done.json's commit
     (tmp_path / "base.json").write_text(json.dumps(dict(path="BASE.pt", weights="0123456789abcdef")))
     profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "egr"))
     pipeline.stage_runs(tmp_path, profile, ["train", "eval", "probe"])

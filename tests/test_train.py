@@ -94,6 +94,39 @@ def test_resume_gives_the_same_result_as_an_uninterrupted_run(demos, tmp_path, m
         trainer.train(replace(cfg, lr=5e-4), demos, tmp_path / "resumed", resume=True, progress=False)
 
 
+def test_a_sigkilled_training_process_resumes_to_the_same_weights(demos, tmp_path):
+    """A real kill (SIGKILL: no finally, no flush) after the first checkpoint, then --resume: the same final
+    weights as an uninterrupted run, and metrics.csv holds every step once (the rows after the last checkpoint,
+    unwritten when the process died, are recomputed)."""
+    import signal
+    import time
+
+    env = dict(os.environ, OMP_NUM_THREADS="1")
+    steps = 60  # the smoke recipe checkpoints every 20 steps
+
+    def cmd(out, *extra):
+        return [sys.executable, "-m", "egr_ms.train", "--profile", "smoke", "--scratch", "--steps", str(steps),
+                "--num-workers", "0", "--threads", "1", "--data", str(demos), "--out", str(out), *extra]
+
+    subprocess.run(cmd(tmp_path / "straight"), check=True, capture_output=True, env=env, timeout=600)
+    proc = subprocess.Popen(cmd(tmp_path / "killed"), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)
+    ckpt = tmp_path / "killed" / "checkpoint.pt"
+    deadline = time.monotonic() + 600
+    while not ckpt.exists() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert proc.returncode == -signal.SIGKILL and not (tmp_path / "killed" / "policy.pt").exists()
+    assert load_checkpoint(ckpt)["step"] < steps
+    subprocess.run(cmd(tmp_path / "killed", "--resume"), check=True, capture_output=True, env=env, timeout=600)
+    a = load_checkpoint(tmp_path / "straight" / "policy.pt")["model"]
+    b = load_checkpoint(tmp_path / "killed" / "policy.pt")["model"]
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    logged = {run: [r.split(",")[0] for r in (tmp_path / run / "metrics.csv").read_text().splitlines()[1:]]
+              for run in ("straight", "killed")}
+    assert logged["killed"] == logged["straight"] and logged["killed"][-1] == str(steps)  # each logged step once
+
+
 def test_training_refuses_benchmark_episodes_and_bad_configs(tmp_path):
     bench_seed = 100000
     out = tmp_path / "demos"

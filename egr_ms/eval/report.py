@@ -16,7 +16,8 @@ Writes ``report.md`` and ``report.tex`` (the same tables), and ``suite2_sr_<kind
 - Significance (appendix C.3): one-sided paired Wilcoxon of EGR against each other method on per-segment Delta
   (Suite 1) and SR / EC / Dist (Suite 2), direction from ``stats.METRIC_DIRECTION``; two-sided Fisher exact on
   the pooled Suite 2 success counts with the odds ratio EGR / baseline.
-Every comparison uses the segments all compared methods have records for (paired by segment); n says how many.
+Every comparison uses the segments all compared methods have records for (paired by segment); n says how many, and
+a first table (and the console) names every run that lacks segments others have.
 Bars show mean SR ± SE over segments (``tables.bar_chart`` draws symmetric errors; the CIs are in the tables).
 """
 
@@ -45,11 +46,13 @@ KINDS = ("NAV", "MAN", "touch")
 PHASES = {"MAN approach": ("MAN", "approach"), "MAN in contact": ("MAN", "in_contact")}
 GROUPS = ("NAV", "MAN", *PHASES, "touch")
 EGR = PROPOSED  # compared against each other method; last in every table (bar_chart's "ours")
-_LABELS = ("Panel", "Method", "Condition", "Comparison", "Metric")
+_LABELS = ("Panel", "Method", "Condition", "Comparison", "Metric", "Suite", "Run", "segments")
+GAP_HEADER = ["Suite", "Panel", "Run", "lacks", "segments"]
 
 
 def load_records(paths: Sequence[str | os.PathLike]) -> tuple[list[dict], list[dict]]:
-    """Suite 1 and Suite 2 records of every results folder (or .jsonl file), deduplicated by key."""
+    """Suite 1 and Suite 2 records of every results folder (or .jsonl file), deduplicated by key: the same run
+    read from two sources (a run folder and the published results) must hold the same records."""
     s1, s2 = [], []
     for p in map(Path, paths):
         files = [p] if p.suffix == ".jsonl" else [p / SUITE1_FILE, p / SUITE2_FILE]
@@ -57,17 +60,28 @@ def load_records(paths: Sequence[str | os.PathLike]) -> tuple[list[dict], list[d
             raise FileNotFoundError(f"no {SUITE1_FILE} or {SUITE2_FILE} in {p}")
         for f in files:
             for r in read_jsonl(f):
-                (s1 if r.get("suite") == 1 else s2).append(r)
+                (s1 if r.get("suite") == 1 else s2).append((r, f))
     return _dedupe(s1, SUITE1_KEY), _dedupe(s2, SUITE2_KEY)
 
 
-def _dedupe(records: list[dict], key: tuple[str, ...]) -> list[dict]:
-    seen, out = set(), []
-    for r in records:
+# where a record was written from (the checkpoint's path), not what it measured
+_LOCATION_FIELDS = ("ckpt",)
+
+
+def _dedupe(records: list[tuple[dict, Path]], key: tuple[str, ...]) -> list[dict]:
+    seen: dict[tuple, tuple[dict, Path]] = {}
+    out = []
+    for r, src in records:
         k = tuple(r[f] for f in key)
         if k not in seen:
-            seen.add(k)
+            seen[k] = (r, src)
             out.append(r)
+            continue
+        first, first_src = seen[k]
+        differ = sorted(f for f in set(r) | set(first) if f not in _LOCATION_FIELDS and r.get(f) != first.get(f))
+        if differ:
+            raise ValueError(f"{first_src} and {src} disagree on the record {dict(zip(key, k, strict=True))} "
+                             f"(fields {differ}): two sources of one run must hold the same records")
     ids = defaultdict(set)  # one checkpoint per (method, training seed): the seeds of a method are its samples
     for r in out:
         ids[r["method"], r.get("train_seed")].add(r["ckpt_id"])
@@ -120,6 +134,24 @@ def by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str],
     methods = method_order(cell)
     common = sorted(set.intersection(*(set(cell[m]) for m in methods))) if methods else []
     return methods, {m: {s: cell[m][s] for s in common} for m in methods}
+
+
+def incomplete_runs(records: list[dict], suite: str) -> list[dict]:
+    """Runs (method, training seed) that lack segments other runs of a (kind, regime) panel have: every comparison
+    pairs by the segments all compared runs share, so one incomplete run shrinks every method's n. One row per
+    such run and panel, naming the segments it lacks."""
+    have: dict[tuple, dict[tuple, set]] = defaultdict(lambda: defaultdict(set))
+    for r in records:
+        have[r["kind"], r["regime"]][r["method"], r.get("train_seed")].add(r["segment"])
+    rows = []
+    for (kind, regime), runs in sorted(have.items()):
+        union = set().union(*runs.values())
+        for (m, k), segs in sorted(runs.items(), key=lambda x: (x[0][0], x[0][1] is None, x[0][1])):
+            if missing := sorted(union - segs):
+                rows.append({"Suite": suite, "Panel": f"{kind} / {regime}", "Run": m if k is None else f"{m} seed {k}",
+                             "lacks": f"{len(missing)} of {len(union)}",
+                             "segments": ", ".join(missing[:3]) + (" ..." if len(missing) > 3 else "")})
+    return rows
 
 
 def seed_mean(recs: list[dict], key: str) -> float:
@@ -381,6 +413,13 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
                           "and segments (rliable), the probability of improvement, the one-sided exact Wilcoxon on "
                           "seed-averaged per-segment SR, and that test's minimal detectable effect (alpha 0.05, "
                           "power 0.8, normal approximation)", SEED_HEADER, over_seeds, "tab:suite2-over-seeds")]
+    gaps = incomplete_runs(s1, "1") + incomplete_runs(s2, "2")
+    for g in gaps:
+        log.warning("%s lacks %s segments of Suite %s, %s (%s): its panel compares the segments every run has",
+                    g["Run"], g["lacks"], g["Suite"], g["Panel"], g["segments"])
+    if gaps:
+        sections.insert(0, ("Incomplete runs: every comparison in a panel uses only the segments all its runs have, "
+                            "so these runs' gaps shrink every method's n there", GAP_HEADER, gaps, "tab:gaps"))
     for title, header, rows, label in sections:
         md += ["", f"## {title}", ""]
         align = "".join("l" if h in _LABELS else "r" for h in header)  # labels left, numbers right

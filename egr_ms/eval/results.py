@@ -4,7 +4,8 @@ per-episode records in files, every table recomputed from them).
 Suite 1 writes one record per (checkpoint, segment, regime) to ``suite1.jsonl``, Suite 2 one per (checkpoint,
 segment, regime, trial) to ``suite2.jsonl``. An append is one ``write`` of a whole line followed by flush and fsync,
 so a killed run loses at most the line it was writing; ``JsonlLog`` drops such a torn last line when it opens the
-file (the unit of work is then redone). Re-running skips every record whose key is already there.
+file (the unit of work is then redone) and keeps a whole last record that lacks only its newline. Re-running skips
+every record whose key is already there.
 
 >>> import tempfile, pathlib
 >>> log = JsonlLog(pathlib.Path(tempfile.mkdtemp()) / "r.jsonl", key=("segment", "trial"))
@@ -35,14 +36,14 @@ def read_jsonl(path: str | os.PathLike) -> list[dict]:
     path = Path(path)
     if not path.exists():
         return []
-    lines = path.read_text().splitlines()
+    lines = path.read_bytes().splitlines()
     out = []
     for i, line in enumerate(lines):
         if not line.strip():
             continue
         try:
             out.append(json.loads(line))
-        except json.JSONDecodeError as e:
+        except ValueError as e:  # JSONDecodeError, or UnicodeDecodeError where a kill cut a multi-byte character
             if i == len(lines) - 1:
                 log.warning("%s: ignoring a torn last line (an interrupted write)", path)
                 break
@@ -61,13 +62,24 @@ class JsonlLog:
         self._keys = {self.key_of(r) for r in self.records}
 
     def _truncate_torn_tail(self) -> None:
-        # Cut the file back to its last complete line, so the next append does not glue onto half a record.
+        # Cut a torn last line, so the next append does not glue onto half a record; a last record that is whole
+        # but lacks its newline (killed between the two) is kept, and its newline written.
         if not self.path.exists():
             return
         data = self.path.read_bytes()
         end = data.rfind(b"\n") + 1
-        if end < len(data):
-            with open(self.path, "r+b") as f:
+        if end == len(data):
+            return
+        try:
+            json.loads(data[end:])
+            whole = True
+        except ValueError:  # JSONDecodeError, or a UnicodeDecodeError from a cut multi-byte character
+            whole = False
+        with open(self.path, "r+b") as f:
+            if whole:
+                f.seek(0, os.SEEK_END)
+                f.write(b"\n")
+            else:
                 f.truncate(end)
 
     def key_of(self, record: dict) -> tuple:

@@ -134,12 +134,12 @@ def git_commit(root: Path = PACKAGE) -> str | None:
     """The checkout's commit (``+dirty`` with uncommitted changes), recorded for people; None outside git."""
     try:
         rev = subprocess.run(["git", "rev-parse", "--short=12", "HEAD"], cwd=root, capture_output=True, text=True,
-                             timeout=10, check=True).stdout.strip()
+                             timeout=10, check=True).stdout
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                               capture_output=True, text=True, timeout=10).stdout.strip()
+                               capture_output=True, text=True, timeout=10).stdout
     except (OSError, subprocess.SubprocessError):
         return None
-    return rev + ("+dirty" if dirty else "")
+    return (rev.strip() + ("+dirty" if (dirty or "").strip() else "")) if rev else None
 
 
 def published_path(profile_name: str) -> Path:
