@@ -171,7 +171,7 @@ def base_of(out: Path) -> dict:
 BASE_RUN = "base"
 
 
-RUN_LOCK = ".lock"  # out/<stage>/<run>/.lock: held while a job works on that run
+RUN_LOCKS = ".locks"  # out/.locks/<stage>.<run>.lock: held while a job works on that run
 
 # a stage's work per run: command(run) -> argv of ``python`` (None: the run is done), and finish(run), called once
 # the run's process has succeeded (say, to write its done.json)
@@ -209,13 +209,14 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
         folder = out / stage / name
         # a shard beside this one (another job of the launcher) may be doing this very run (the base's evaluation):
         # wait for it, then find it done
-        with file_lock(folder / RUN_LOCK):
+        with file_lock(out / RUN_LOCKS / f"{stage}.{name}.lock"):
             return work(i, stage, name, folder)
 
     def work(i: int, stage: str, name: str, folder: Path) -> tuple[str, str, int]:
         command, finish = jobs[stage]
         argv, code = command(name), 0
         if argv is not None:
+            folder.mkdir(parents=True, exist_ok=True)
             label = name if len(stages) == 1 else f"{stage} {name}"
             progress_files[label] = folder / PROGRESS_FILE
             progress_files[label].unlink(missing_ok=True)

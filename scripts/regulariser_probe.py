@@ -10,7 +10,9 @@ paper's gates and lambdas, summed over every sensor (the "full" estimator: the e
 importance-sampled terms estimate, without its sampling noise). A vanilla or ModDrop policy's L_inv says how far
 its prediction moves when a low-evidence sensor is corrupted, the thing EGR trains down; the share
 (lambda_inv L_inv + lambda_suff L_suff) / total says how much of EGR's loss the regularisers are. No gradient is
-taken. Writes ``OUT/regularisers.md`` and prints it.
+taken. ``--operator NAME`` corrupts with a registered evaluation operator (``corruption.get_operator``: erase is
+the deployment erasure of Suite 1 and Suite 2) instead of EGR's training operator, to see whether an invariance
+trained under one operator holds under the other. Writes ``OUT/regularisers[_<operator>].md`` and prints it.
 """
 
 from __future__ import annotations
@@ -18,9 +20,12 @@ from __future__ import annotations
 import argparse
 from dataclasses import replace
 from pathlib import Path
+from unittest import mock
 
 import torch
 
+from egr_ms import objective
+from egr_ms.corruption import get_operator
 from egr_ms.demos.dataset import DemoDataset
 from egr_ms.eval import tables
 from egr_ms.normalize import QuantileNormalizer
@@ -60,6 +65,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--batches", type=int, default=16)
     p.add_argument("--batch-size", type=int, default=32)
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--operator", default=None, help="an evaluation operator instead of EGR's training operator")
     args = p.parse_args(argv)
     if any("=" not in c for c in args.ckpts):
         p.error("give checkpoints as NAME=PATH")
@@ -71,17 +77,23 @@ def main(argv: list[str] | None = None) -> list[dict]:
     order = torch.randperm(len(data), generator=g)[: args.batches * args.batch_size].tolist()
     indices = [order[i:i + args.batch_size] for i in range(0, len(order), args.batch_size)]
     cfg = replace(EGRConfig(), estimator="full")  # the paper's gates and lambdas; every sensor, no sampling
+    # the objective's one training operator, swapped for the run of this script only
+    swap = mock.patch.object(objective, "training_erasure", get_operator(args.operator)) if args.operator else \
+        mock.patch.object(objective, "training_erasure", objective.training_erasure)
     rows = []
     for spec in args.ckpts:
         name, path = spec.split("=", 1)
-        r = probe(Path(path), data, indices, cfg, args.seed)
+        with swap:
+            r = probe(Path(path), data, indices, cfg, args.seed)
         rows.append({"checkpoint": name, "method": r["method"], "L_flow": f"{r['L_flow']:.4f}",
                      "L_inv": f"{r['L_inv']:.5f}", "L_suff": f"{r['L_suff']:.5f}",
                      "lambda-weighted share %": f"{r['share']:.1f}", "frames": r["frames"]})
         print(f"{name}: {rows[-1]}", flush=True)
     text = tables.markdown_table(HEADER, rows)
-    tables.write_atomic(Path(args.out) / "regularisers.md", f"Data: {args.data}; lambda_inv {cfg.lambda_inv}, "
-                        f"lambda_suff {cfg.lambda_suff}, full sum over sensors\n\n{text}\n")
+    op = args.operator or "EGR's training operator"
+    tables.write_atomic(Path(args.out) / f"regularisers{'_' + args.operator if args.operator else ''}.md",
+                        f"Data: {args.data}; lambda_inv {cfg.lambda_inv}, lambda_suff {cfg.lambda_suff}, full sum "
+                        f"over sensors; corruption: {op}\n\n{text}\n")
     print(text)
     return rows
 

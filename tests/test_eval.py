@@ -431,8 +431,8 @@ def test_report_over_training_seeds_compares_egr_with_a_stratified_bootstrap(tmp
     w = stats.wilcoxon_one_sided([100.0] * 6, [50.0] * 6, "sr")
     assert n_seg == "6" and diff == "+50.0 [+50.0, +50.0]" and poi == "1.00 [1.00, 1.00]"
     assert p == tables.format_p(w.pvalue) and mde == "0.0"  # no spread in the differences
-    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r | {"ckpt_id": f"x{r['trial']}"}) + "\n"
-                                                         for r in recs if r["train_seed"] == 0))
+    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r | {"ckpt_id": f"{r['method']}{r['trial']}"})
+                                                         + "\n" for r in recs if r["train_seed"] == 0))
     with pytest.raises(ValueError, match="share a method name and training seed"):
         report.render([tmp_path / "r"], tmp_path / "rep2")
 
