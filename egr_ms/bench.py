@@ -118,6 +118,7 @@ def bench_eval(trials: int = 4) -> dict:
 
     from egr_ms.demos.benchmark import load_benchmark
     from egr_ms.eval.policies import ENV_IMAGE_SIZES, load_policies, untrained_checkpoint
+    from egr_ms.eval.regimes import CLEAN
     from egr_ms.eval.rollout import make_trial_vector
     from egr_ms.eval.suite2 import Suite2Config, run_policy
 
@@ -131,8 +132,8 @@ def bench_eval(trials: int = 4) -> dict:
             cfg = Suite2Config(trials=trials, num_envs=n, vector=vector)
             venv = make_trial_vector(n, 8, ENV_IMAGE_SIZES, vector)
             try:
-                list(run_policy(pol, [(segs[0], "Clean", 1000 + i) for i in range(n)], venv, 8, cfg, Path(tmp)))
-                todo = [(s, "Clean", k) for s in segs for k in range(trials)]
+                list(run_policy(pol, [(segs[0], CLEAN, 1000 + i) for i in range(n)], venv, 8, cfg, Path(tmp)))
+                todo = [(s, CLEAN, k) for s in segs for k in range(trials)]
                 t0 = time.perf_counter()
                 recs = list(run_policy(pol, todo, venv, 8, cfg, Path(tmp)))
                 wall = time.perf_counter() - t0

@@ -2,7 +2,9 @@
 
 ``python -m egr_ms.eval --operator mypkg.ops:salt_pepper`` imports ``mypkg.ops`` and takes its ``salt_pepper``;
 the method registry (``egr_ms.methods``) names its built-in losses the same way, so that it imports no torch.
-Every failure is a ``ValueError`` that says which part of the reference is wrong.
+Every failure is a ``ValueError`` that says which part of the reference is wrong. ``--import MODULE``
+(``import_plugins``) imports a module that registers things (a method, a regime, an operator) before a command
+line's parser is built from the registries.
 
 >>> load_reference("egr_ms.choices:check_choice", "function").__name__
 'check_choice'
@@ -16,8 +18,10 @@ ValueError: function reference 'egr_ms.choices:nope': module egr_ms.choices has 
 
 from __future__ import annotations
 
+import argparse
 import importlib
 import re
+from collections.abc import Sequence
 
 _REF = re.compile(r"^([A-Za-z_][\w]*(?:\.[A-Za-z_][\w]*)*):([A-Za-z_][\w]*(?:\.[A-Za-z_][\w]*)*)$")
 
@@ -61,3 +65,22 @@ def reference_of(obj: object) -> str:
     if cls.__repr__ is not object.__repr__:
         return f"{cls.__module__}:{obj!r}"
     return f"{cls.__module__}:{cls.__qualname__}"
+
+
+def add_import_argument(parser: argparse.ArgumentParser, example: str) -> None:
+    """The ``--import MODULE`` option (repeatable) of a command that ``import_plugins`` ran on; ``example`` says
+    what such a module registers."""
+    parser.add_argument("--import", action="append", dest="modules", default=[], metavar="MODULE",
+                        help=f"import MODULE first, e.g. one that registers {example}")
+
+
+def import_plugins(argv: Sequence[str]) -> None:
+    """Import every ``--import MODULE`` of the command line ``argv`` first, so that what the modules register is in
+    the registries its parser and checks read; a module that fails to import exits with an error naming it."""
+    pre = argparse.ArgumentParser(add_help=False)
+    pre.add_argument("--import", action="append", dest="modules", default=[])
+    for name in pre.parse_known_args(list(argv))[0].modules:
+        try:
+            importlib.import_module(name)
+        except ImportError as e:
+            raise SystemExit(f"error: --import {name}: {e}") from None

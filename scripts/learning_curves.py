@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from egr_ms.eval import stats, tables
+from egr_ms.eval.regimes import CLEAN
 from egr_ms.eval.report import in_group
 from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
 
@@ -29,15 +30,15 @@ GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
 
 def point(folder: Path) -> dict:
     """Pooled Clean success per group (successes, trials) and the NAV median closest distance of one folder."""
-    recs = [r for r in read_jsonl(folder / SUITE2_FILE) if r["regime"] == "Clean"]
+    recs = [r for r in read_jsonl(folder / SUITE2_FILE) if r["regime"] == CLEAN]
     if not recs:
-        raise SystemExit(f"error: {folder / SUITE2_FILE} has no Clean records")
+        raise SystemExit(f"error: {folder / SUITE2_FILE} has no {CLEAN} records")
     out = {}
     for g in GROUPS:
         rs = [r for r in recs if in_group(r, g)]
         out[g] = (sum(bool(r["success"]) for r in rs), len(rs))
     out["nav_dist"] = float(np.median([r["dist"] for r in recs if r["kind"] == "NAV"]))
-    s1 = [r for r in read_jsonl(folder / SUITE1_FILE) if r["regime"] == "Clean" and r.get("mse_const") is not None]
+    s1 = [r for r in read_jsonl(folder / SUITE1_FILE) if r["regime"] == CLEAN and r.get("mse_const") is not None]
     out["below_const"] = (sum(r["mse_full"] < r["mse_const"] for r in s1), len(s1))
     return out
 
@@ -66,7 +67,7 @@ def plot(name: str, xs: list[str], points: list[dict], path: Path) -> None:
         else:
             width = 0.8 / len(GROUPS)
             axes[0].bar(np.array(pos) + (k - 1.5) * width, rates, width, yerr=err, capsize=2, label=g)
-    axes[0].set_ylabel("Clean success (%)")
+    axes[0].set_ylabel(f"{CLEAN} success (%)")
     axes[0].set_ylim(0, 100)
     axes[0].legend(fontsize=8)
     dist = [p["nav_dist"] for p in points]
@@ -87,7 +88,7 @@ def plot(name: str, xs: list[str], points: list[dict], path: Path) -> None:
     for ax in axes:
         ax.set_xlabel(name)
         ax.set_xticks(pos, xs)
-    fig.suptitle(f"quick profile, Clean: {name}")
+    fig.suptitle(f"quick profile, {CLEAN}: {name}")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -227,22 +227,6 @@ def test_touch_segments_need_the_pad_on_the_task_and_blind_cameras():
     assert curate.classify("touch", E2, G, on)[0] == 1  # a camera sees the focal object: fails T2
 
 
-def test_regimes_corrupt_the_right_sensors():
-    useless = np.array([False, False, True, True])  # head + left wrist useful
-    mean_e = np.array([0.05, 1.0, 0.0, 0.0])
-    assert curate.regime_sensors("MAN", useless, mean_e) == {
-        "Clean": [], "NoUseless": ["right_wrist", "tactile"], "UsefulOnly": ["head", "right_wrist", "tactile"]}
-    assert curate.regime_sensors("NAV", np.array([False, True, True, True]), mean_e) == {
-        "Clean": [], "SingleUseful": ["left_wrist", "right_wrist", "tactile"]}
-    assert curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e, "right") == {
-        "Clean": [], "OneUseless": ["right_wrist"], "SingleUseful": ["head", "left_wrist", "right_wrist"],
-        "RealDistractor": []}
-    assert curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e, "left")["OneUseless"] == [
-        "left_wrist"]
-    with pytest.raises(ValueError, match="no single wrist camera on the None hand"):
-        curate.regime_sensors("touch", np.array([True, True, True, False]), mean_e)
-
-
 def test_funnel_counts_in_the_papers_layout():
     rows = [("NAV", 0), ("NAV", 3), ("MAN", 2), ("MAN", 3), ("MAN", 1), ("touch", 2)]
     counts = curate.funnel(rows)

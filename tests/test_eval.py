@@ -3,6 +3,7 @@ resume after an interruption, the report from fixture records, and the CLI's err
 
 import json
 from dataclasses import replace
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -43,7 +44,7 @@ def test_each_regime_corrupts_exactly_its_sensors():
     for kind, segs in _one_of_each_kind().items():
         assert segs, f"no {kind} segment in the shipped benchmark"
         for seg in segs:
-            assert list(seg.regimes) == list(regimes.KIND_REGIMES[kind])
+            assert list(seg.regimes) == list(regimes.regime_names(kind))
             masks = {r: regimes.regime_mask(seg, r) for r in seg.regimes}
             named = {r: {s for s, m in zip(layout.SENSORS, masks[r].tolist(), strict=True) if m} for r in masks}
             assert named["Clean"] == set()
@@ -58,9 +59,63 @@ def test_each_regime_corrupts_exactly_its_sensors():
             if kind == "touch":
                 assert named["RealDistractor"] == set()  # physical distractors instead of the operator
                 assert named["OneUseless"] == {f"{seg.arm}_wrist"} and named["OneUseless"] <= set(seg.useless)
-            other = next(r for r in regimes.REGIMES if r not in seg.regimes)
+            other = next(r for r in regimes.regime_names() if r not in seg.regimes)
             with pytest.raises(ValueError, match=f"does not apply to {kind} segment"):
                 regimes.regime_mask(seg, other)
+
+
+def test_the_registry_picks_the_sensors_curation_stored_on_every_shipped_segment():
+    # the built-ins pick from the stored labels what curation stored with them: the records cannot have changed
+    assert len(SEGMENTS) > 50
+    for seg in SEGMENTS:
+        assert regimes.regime_sensors(seg) == seg.regimes, seg.id
+
+
+def test_each_built_in_picker_follows_its_rule_on_synthetic_labels():
+    def seg(kind, useful, mean_evidence=None, arm="right"):
+        return SimpleNamespace(id="s", kind=kind, arm=arm, useful=useful,
+                               useless=[s for s in layout.SENSORS if s not in useful],
+                               mean_evidence=mean_evidence or dict.fromkeys(layout.SENSORS, 0.0))
+
+    man = seg("MAN", ["head", "left_wrist"], {"head": 0.05, "left_wrist": 1.0, "right_wrist": 0.0, "tactile": 0.0})
+    assert regimes.regime_sensors(man) == {
+        "Clean": [], "NoUseless": ["right_wrist", "tactile"], "UsefulOnly": ["head", "right_wrist", "tactile"]}
+    assert regimes.corrupted_sensors(seg("MAN", []), "UsefulOnly") == list(layout.SENSORS)  # none useful: all
+    assert regimes.regime_sensors(seg("NAV", ["head", "right_wrist"])) == {
+        "Clean": [], "SingleUseful": ["left_wrist", "right_wrist", "tactile"]}  # NAV keeps the head, not the max
+    touch = seg("touch", ["tactile"])
+    assert regimes.regime_sensors(touch) == {
+        "Clean": [], "OneUseless": ["right_wrist"], "SingleUseful": ["head", "left_wrist", "right_wrist"],
+        "RealDistractor": []}
+    assert regimes.corrupted_sensors(seg("touch", ["tactile"], arm="left"), "OneUseless") == ["left_wrist"]
+    with pytest.raises(ValueError, match="no single wrist camera on the None hand"):
+        regimes.corrupted_sensors(seg("touch", ["tactile"], arm=None), "OneUseless")
+    assert [n for n in regimes.regime_names() if regimes.get_regime(n).scene is not None] == ["RealDistractor"]
+    assert regimes.panels()[:5] == [("NAV", "Clean"), ("NAV", "SingleUseful"), ("MAN", "Clean"),
+                                    ("MAN", "NoUseless"), ("MAN", "UsefulOnly")]
+
+
+def test_registering_a_regime_checks_what_it_declares():
+    pick = lambda seg: ["head"]  # noqa: E731
+    for kwargs, message in ((dict(name="all"), "is not 'all'"), (dict(name="a b"), "only letters"),
+                            (dict(kinds=()), "give the segment kinds"), (dict(kinds=("NAV", "NAV")), "each once"),
+                            (dict(kinds=("MANN",)), "unknown segment kind of regime 'X' 'MANN' \\(did you mean 'MAN'"),
+                            (dict(corrupts="head"), "corrupts must be callable"),
+                            (dict(scene=3), "scene must be callable"),
+                            (dict(useless_only=True, corrupted_input=False), "useless_only regimes corrupt inputs")):
+        with pytest.raises(ValueError, match=message):
+            regimes.Regime(**{"name": "X", "kinds": ("NAV",), "corrupts": pick, **kwargs})
+    with pytest.raises(ValueError, match="registered already"):
+        regimes.register_regime(regimes.Regime("Clean", ("NAV",), pick))
+    bad = regimes.register_regime(regimes.Regime("Bad", ["MAN"], lambda seg: ["nose"]))
+    try:
+        assert bad.kinds == ("MAN",) and regimes.regime_order(["Zed", "Bad", "Clean"]) == ["Clean", "Bad", "Zed"]
+        with pytest.raises(ValueError, match=r"regime Bad names unknown sensors \['nose'\]"):
+            regimes.regime_mask(next(s for s in SEGMENTS if s.kind == "MAN"), "Bad")
+    finally:
+        assert regimes.unregister_regime("Bad") is bad
+    with pytest.raises(ValueError, match="unknown regime 'Bad'"):
+        regimes.get_regime("Bad")
 
 
 def test_operator_hits_exactly_the_masked_sensors_with_independent_draws():

@@ -1,16 +1,18 @@
 """Plug-ins from outside the package: corruption operators (salt-and-pepper noise, stateless; a frozen frame,
-stateful) through Suite 1, Suite 2 and ``--operator module:function``, and a toy training method through the
+stateful) through Suite 1, Suite 2 and ``--operator module:function``, an evaluation regime (every sensor but the
+head camera) through Suite 1, Suite 2 and ``python -m egr_ms.eval --import``, and a toy training method through the
 registry and ``python -m egr_ms.train``'s flags."""
 
+import sys
 from itertools import pairwise
 
 import pytest
 import torch
 from conftest import PRESS  # the press_bench fixture's segments
 
-from egr_ms import corruption, methods
+from egr_ms import corruption, layout, methods
 from egr_ms.demos.benchmark import load_benchmark
-from egr_ms.eval import cli, suite1, suite2
+from egr_ms.eval import cli, regimes, suite1, suite2
 from egr_ms.eval.policies import load_policies, method_name, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
 from egr_ms.objective import MethodLoss, flow_pass
@@ -51,6 +53,14 @@ class FrozenFrame:
 
 
 frozen_frame = FrozenFrame()  # what ``--operator test_plugins:frozen_frame`` would name
+
+
+def all_but_head(seg) -> list[str]:
+    """HeadOnly: the policy keeps only its head camera (a segment's stored labels are not needed for that)."""
+    return [s for s in layout.SENSORS if s != "head"]
+
+
+HEAD_ONLY = regimes.Regime("HeadOnly", regimes.KINDS, all_but_head, help="every sensor but the head camera")
 
 
 def toy_loss(policy, batch, cfg, generator, **_) -> MethodLoss:
@@ -186,6 +196,48 @@ def test_salt_pepper_suite2_is_deterministic_given_the_seed(policies, segments, 
     runs = [suite2.run_suite2(policies, [(segments[1], "UsefulOnly")], cfg, tmp_path / str(k), progress=False)
             for k in range(2)]
     assert runs[0] == runs[1] and runs[0][0]["operator"] == f"{__name__}:salt_pepper"
+
+
+# ------------------------------------------------------------------ a regime
+@pytest.fixture
+def head_only_module(tmp_path, monkeypatch):
+    """The name of a module on the path that registers HEAD_ONLY when imported (what ``--import`` names)."""
+    (tmp_path / "my_regimes.py").write_text(f"from egr_ms.eval.regimes import register_regime\n"
+                                            f"from {__name__} import HEAD_ONLY\n\nregister_regime(HEAD_ONLY)\n")
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield "my_regimes"
+    sys.modules.pop("my_regimes", None)
+    if "HeadOnly" in regimes.REGIMES:
+        regimes.unregister_regime("HeadOnly")
+
+
+def test_a_regime_registered_outside_the_package_runs_on_the_shipped_benchmark_from_the_api_and_the_cli(
+        policies, head_only_module, tmp_path, spy, capsys):
+    (seg,) = cli.first_per_kind(load_benchmark(kinds=("MAN",)), 1)  # the one the CLI picks below
+    assert "HeadOnly" not in seg.regimes  # curated before the regime existed, and not curated again
+    regimes.register_regime(HEAD_ONLY)
+    s1 = suite1.run_suite1(policies, [(seg, "HeadOnly")], tmp_path / "api", progress=False)
+    cfg = suite2.Suite2Config(trials=1, num_envs=1, vector="sync")
+    s2 = suite2.run_suite2(policies, [(seg, "HeadOnly")], cfg, tmp_path / "api", progress=False)
+    others = ["left_wrist", "right_wrist", "tactile"]
+    assert s1[0]["corrupted"] == s2[0]["corrupted"] == others and s1[0]["mse_corrupt"] != s1[0]["mse_full"]
+    full, corrupted = spy[:2]  # Suite 1: the full pass, then the corrupted one
+    assert torch.equal(corrupted["head"], full["head"]) and not any(torch.equal(corrupted[s], full[s]) for s in others)
+    first = spy[2]  # Suite 2's first policy call: the segment's first frame again, restored in a rebuilt scene
+    assert torch.equal(first["head"][0], full["head"][0]) and not any(torch.equal(first[s][0], full[s][0])
+                                                                      for s in others)
+    regimes.unregister_regime("HeadOnly")
+    base = ["--ckpt", policies[0].path, "--regime", "HeadOnly", "--kinds", "MAN", "--segments", "1", "--trials", "1",
+            "--num-envs", "1", "--vector", "sync", "--quiet"]
+    with pytest.raises(SystemExit) as e:  # not registered in this process: a did-you-mean error, no env started
+        cli.main([*base, "--out", str(tmp_path / "unknown")])
+    assert e.value.code == 2 and "unknown regime 'HeadOnly'" in capsys.readouterr().err
+    with pytest.raises(SystemExit, match="--import no_such_module_xyz: No module named 'no_such_module_xyz'"):
+        cli.main([*base, "--out", str(tmp_path / "unknown"), "--import", "no_such_module_xyz"])
+    summary = cli.main([*base, "--out", str(tmp_path / "cli"), "--import", head_only_module])
+    assert summary["pairs"] == 1 and regimes.get_regime("HeadOnly") is HEAD_ONLY
+    assert read_jsonl(tmp_path / "cli" / "suite1.jsonl") == s1 and read_jsonl(tmp_path / "cli" / "suite2.jsonl") == s2
+    assert "| MAN / HeadOnly" in (tmp_path / "cli" / "report.md").read_text()  # the report has its panels
 
 
 # ------------------------------------------------------------------ a method

@@ -20,9 +20,12 @@ T1. the pad touches the segment's task objects (focal or interaction) on at leas
     high on the feature itself, at a slide's end, so the gate cannot measure that for touch);
 T2. every camera is useless by the paper's rule, so the pad is the one useful sensor (what SingleUseful needs).
 
-The regimes and the sensors each one corrupts are fixed here, per segment (``regime_sensors``), so evaluation
-only reads them. ``build`` runs the whole curation and writes the benchmark folder (``demos.benchmark`` reads it);
-a segment's kind (NAV, MAN or touch) comes from its task class (``envs.tasks.segment_kind``).
+The labels (``useful``, ``useless``, ``mean_evidence``) are what the evaluation regimes pick their corrupted sensors
+from (``eval.regimes``, the registry that declares them), so a regime added later runs on a benchmark curated before
+it. Each segment also records the sensors every registered regime of its kind corrupts (``regimes``, from
+``eval.regimes.regime_sensors`` on the stored labels). ``build`` runs the whole curation and writes the benchmark
+folder (``demos.benchmark`` reads it); a segment's kind (NAV, MAN or touch) comes from its task class
+(``envs.tasks.segment_kind``).
 """
 
 from __future__ import annotations
@@ -37,20 +40,13 @@ from egr_ms import layout, sensors
 from egr_ms.demos import benchmark as bm
 from egr_ms.demos import trajectory as tj
 from egr_ms.demos.dataset import find_episodes
+from egr_ms.eval import regimes as rg
 from egr_ms.fileio import atomic_path, write_json
 
 # the sensors each filter reads, by their curation role in the sensor registry
 HEAD = sensors.names(role="head")
 WRISTS = sensors.names(role="wrist")
 PADS = sensors.names(role="tactile")
-REGIMES = ("Clean", "NoUseless", "UsefulOnly", "SingleUseful", "OneUseless", "RealDistractor")
-KIND_REGIMES = {  # which regimes apply to which kind of segment (paper Sec. 4.2; touch: the tactile platform's)
-    "NAV": ("Clean", "SingleUseful"),
-    "MAN": ("Clean", "NoUseless", "UsefulOnly"),
-    # OneUseless (ours, not the paper's): SingleUseful erases all three cameras on a slide, a shift no method trains
-    # on; erasing one useless camera is the milder shift, and the one EGR's invariance term trains for
-    "touch": ("Clean", "OneUseless", "SingleUseful", "RealDistractor"),
-}
 
 
 @dataclass(frozen=True)
@@ -112,51 +108,6 @@ def touch_filter2(useless: np.ndarray) -> bool:
     (True, False)
     """
     return all(bool(useless[layout.SENSORS.index(c)]) for c in layout.CAMERAS)
-
-
-def active_wrist(arm: str | None) -> str:
-    """The wrist camera on the hand of ``arm`` ("left" or "right"), from the sensor registry's mounts.
-
-    >>> active_wrist("right")
-    'right_wrist'
-    """
-    found = [m for m in WRISTS if sensors.get(m).mount == f"{arm}_hand"]
-    if len(found) != 1:
-        raise ValueError(f"no single wrist camera on the {arm!r} hand (wrist cameras: {', '.join(WRISTS)})")
-    return found[0]
-
-
-def regime_sensors(kind: str, useless: np.ndarray, mean_evidence: np.ndarray, arm: str | None = None
-                   ) -> dict[str, list[str]]:
-    """The sensors each applicable regime corrupts on a segment of ``kind`` (NAV, MAN, touch).
-
-    NoUseless: the useless sensors. UsefulOnly: every sensor but one useful one, the one with the highest mean
-    evidence on the segment (the paper keeps "the single useful one"; with two useful sensors we keep the more
-    informative). SingleUseful: every sensor but the only useful one (the head for NAV, the pad for touch).
-    OneUseless (touch): the active ``arm``'s wrist camera, the useless view nearest the contact (it sees the board
-    or rod the pad slides on). RealDistractor corrupts nothing synthetically (distractor actors are placed in the
-    scene instead).
-
-    >>> u = np.array([False, True, False, True]); e = np.array([0.1, 0.0, 1.0, 0.0])
-    >>> regime_sensors("MAN", u, e)
-    {'Clean': [], 'NoUseless': ['left_wrist', 'tactile'], 'UsefulOnly': ['head', 'left_wrist', 'tactile']}
-    """
-    sensors = list(layout.SENSORS)
-    useful = [s for s, x in zip(sensors, useless, strict=True) if not x]
-    keep = {"NAV": HEAD[0], "touch": PADS[0]}.get(kind)
-    if kind == "MAN":
-        keep = max(useful, key=lambda s: mean_evidence[sensors.index(s)]) if useful else None
-    out = {}
-    for regime in KIND_REGIMES[kind]:
-        if regime == "NoUseless":
-            out[regime] = [s for s in sensors if s not in useful]
-        elif regime in ("UsefulOnly", "SingleUseful"):
-            out[regime] = [s for s in sensors if s != keep]
-        elif regime == "OneUseless":
-            out[regime] = [active_wrist(arm)]
-        else:
-            out[regime] = []
-    return out
 
 
 def classify(kind: str, E: np.ndarray, G: np.ndarray, pad_on_task: np.ndarray | None = None,
@@ -252,7 +203,8 @@ def build(data: Path, out: Path) -> dict:
                     useful=[m for m, u in zip(layout.SENSORS, useless, strict=True) if not u],
                     useless=[m for m, u in zip(layout.SENSORS, useless, strict=True) if u],
                     mean_evidence={m: round(float(e), 4) for m, e in zip(layout.SENSORS, mean_e, strict=True)},
-                    regimes=regime_sensors(kind, useless, mean_e, s["arm"]), phase=segment_phase(kind, s))
+                    regimes={}, phase=segment_phase(kind, s))
+                seg.regimes = rg.regime_sensors(seg)  # from the labels just stored, as evaluation reads them
                 segments.append(seg)
                 states[seg.id] = (tj.read_tree(g["env_states"], s["start"]),
                                   actions[s["start"]: min(len(actions), s["end"] + bm.CHUNK_MAX - 1)])
@@ -300,6 +252,6 @@ def main(argv: list[str] | None = None) -> dict:
         parser.exit(2, f"error: {e}\n")
     print(funnel_markdown(bench["funnel"], bench["vision_tasks"]))
     segs = bench["segments"]
-    print(f"\nkept {len(segs)} segments ({', '.join(f'{k} {sum(s.kind == k for s in segs)}' for k in KIND_REGIMES)})"
+    print(f"\nkept {len(segs)} segments ({', '.join(f'{k} {sum(s.kind == k for s in segs)}' for k in rg.KINDS)})"
           f" from {bench['episodes']} episodes -> {args.out}")
     return bench

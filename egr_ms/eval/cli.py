@@ -2,20 +2,21 @@
 
 Usage:
     python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
-        [--suite 1|2|all] [--regime Clean|NoUseless|UsefulOnly|SingleUseful|OneUseless|RealDistractor|all] \\
+        [--suite 1|2|all] [--regime NAME|all] [--import MODULE] \\
         [--trials 20] [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
         [--benchmark DIR] [--train-data DIR] [--operator erase|blur|color|module:function] [--record] \\
         [--out runs/quick/eval]
-    python -m egr_ms.eval --regime UsefulOnly   # every runs/quick/train/<method>/policy.pt -> runs/quick/eval
+    python -m egr_ms.eval --regime NAME   # every runs/quick/train/<method>/policy.pt -> runs/quick/eval
+    python -m egr_ms.eval --import mypkg.regimes --regime HeadOnly   # a regime mypkg.regimes registers
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
-``--regime all`` evaluates each segment on its own regimes (NAV: Clean, SingleUseful; MAN: Clean, NoUseless,
-UsefulOnly; touch: Clean, OneUseless, SingleUseful, RealDistractor). ``--segments K`` keeps K segments of each kind, one
-per task in turn (a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what
-is there, so an interrupted evaluation resumes. Suite 1's constant baseline (``mse_const``) is the mean training
-chunk per segment type, from ``--train-data`` (default: the folder each checkpoint was trained on, when it is still
-there; otherwise ``mse_const`` is null, with a warning). ``--record`` writes
-``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
+``--regime all`` evaluates each segment under every registered regime that applies to its kind (``eval.regimes``;
+``--help`` lists them, with the kinds each applies to); ``--import MODULE`` first imports a module that registers
+more. ``--segments K`` keeps K segments of each kind, one per task in turn (a quick run). Records go to
+``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what is there, so an interrupted evaluation resumes.
+Suite 1's constant baseline (``mse_const``) is the mean training chunk per segment type, from ``--train-data``
+(default: the folder each checkpoint was trained on, when it is still there; otherwise ``mse_const`` is null, with
+a warning). ``--record`` writes ``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
 views the policy saw at each replanning step (corrupted), head | left wrist | right wrist | pad. Unless
 ``--no-report``, the run ends with ``OUT/report.md`` / ``report.tex`` over everything in OUT.
 A method is named after its training config (vanilla, moddrop, egr, augment, egr_uniform) or by NAME=PATH.
@@ -30,9 +31,9 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 from egr_ms.eval import regimes as rg
+from egr_ms.plugins import add_import_argument, import_plugins
 from egr_ms.train.checkpoint import CheckpointError
 
-KINDS = ("NAV", "MAN", "touch")
 log = logging.getLogger(__name__)
 
 
@@ -47,7 +48,7 @@ def first_per_kind(segments: list, k: int | None) -> list:
         r = rank[s.kind, s.task] = rank.get((s.kind, s.task), -1) + 1
         keyed.append((s.kind, r, i))
     chosen: set[int] = set()
-    for kind in KINDS:
+    for kind in rg.KINDS:
         chosen |= {i for _, _, i in sorted(x for x in keyed if x[0] == kind)[:k]}
     return [s for i, s in enumerate(segments) if i in chosen]
 
@@ -91,7 +92,8 @@ def default_checkpoints(profile: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__,
+    regimes = "\n".join(f"  {n} ({', '.join(rg.kinds_of(n))}): {rg.get_regime(n).help}" for n in rg.regime_names())
+    p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__, epilog=f"regimes:\n{regimes}",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ckpt", action="append", default=None, metavar="[NAME=]PATH",
                    help="a checkpoint (policy.pt), or ws://HOST:PORT, a policy served over openpi's websocket "
@@ -99,7 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "runs/<profile>/train/<method>/policy.pt, where `python -m egr_ms.train` writes them)")
     p.add_argument("--profile", default="quick", help="the run folder of the defaults: runs/<profile>/")
     p.add_argument("--suite", choices=["1", "2", "all"], default="all")
-    p.add_argument("--regime", default=rg.ALL, help="a regime or 'all' (each segment's own regimes)")
+    p.add_argument("--regime", default=rg.ALL, help="a regime (listed below) or 'all' (each segment's own regimes)")
+    add_import_argument(p, "a regime (egr_ms.eval.regimes) or a corruption operator")
     p.add_argument("--trials", type=int, default=20, help="Suite 2 rollouts per (segment, regime) (paper: 20)")
     p.add_argument("--num-envs", type=int, default=2, help="Suite 2 trials in flight")
     p.add_argument("--vector", choices=["auto", "sync", "async"], default="auto",
@@ -111,7 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="training demos for Suite 1's constant baseline (default: each checkpoint's own)")
     p.add_argument("--segments", type=int, default=None, metavar="K",
                    help="only K segments per kind, spread over the tasks")
-    p.add_argument("--kinds", default=",".join(KINDS), help="comma-separated subset of NAV, MAN, touch")
+    p.add_argument("--kinds", default=",".join(rg.KINDS), help="comma-separated subset of NAV, MAN, touch")
     p.add_argument("--operator", default="erase", metavar="NAME|MODULE:FUNCTION",
                    help="corruption: erase (paper Table 3), or blur / color, never seen in training (generalisation "
                         "probe; write it to its own --out), or your own as module:function (corruption.Operator)")
@@ -128,6 +131,7 @@ def main(argv: list[str] | None = None) -> dict:
         from egr_ms.eval.report import main as report_main
 
         return report_main(argv[1:])
+    import_plugins(argv)
     import torch
 
     from egr_ms.corruption import get_operator
@@ -146,9 +150,9 @@ def main(argv: list[str] | None = None) -> dict:
                            "with `python -m egr_ms.train`, or pass --ckpt\n")
     args.out = args.out or f"runs/{args.profile}/eval"
     kinds = tuple(k.strip() for k in args.kinds.split(",") if k.strip())
-    bad = [k for k in kinds if k not in KINDS]
+    bad = [k for k in kinds if k not in rg.KINDS]
     if bad or not kinds:
-        parser.exit(2, f"error: unknown segment kinds {bad}; choose from {', '.join(KINDS)}\n")
+        parser.exit(2, f"error: unknown segment kinds {bad}; choose from {', '.join(rg.KINDS)}\n")
     if args.segments is not None and args.segments < 1:
         parser.exit(2, f"error: --segments must be >= 1, got {args.segments}\n")
     try:

@@ -27,20 +27,21 @@ import argparse
 import logging
 import math
 import os
+import sys
 from collections import defaultdict
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
-from egr_ms.demos.curate import KIND_REGIMES, REGIMES
+from egr_ms.eval import regimes as rg
 from egr_ms.eval import stats, tables
 from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, SUITE2_FILE, SUITE2_KEY, read_jsonl
 from egr_ms.methods import PROPOSED, method_order
+from egr_ms.plugins import add_import_argument, import_plugins
 
 log = logging.getLogger(__name__)
 
-KINDS = ("NAV", "MAN", "touch")
 # Panels: each kind, and MAN split by how its segments start (records' ``phase``, from the benchmark): approaches
 # (pick, press, push, grasp) and segments that start holding or pressing the object (place, release, retrieve)
 PHASES = {"MAN approach": ("MAN", "approach"), "MAN in contact": ("MAN", "in_contact")}
@@ -112,16 +113,12 @@ def in_group(record: dict, group: str) -> bool:
     return record["kind"] == kind and (phase is None or record.get("phase") == phase)
 
 
-def group_kind(group: str) -> str:
-    """The segment kind of a panel group ("MAN" for its phases)."""
-    return PHASES.get(group, (group, None))[0]
-
-
 def _panels(records: list[dict], skip_clean: bool) -> list[tuple[str, str]]:
-    """(group, regime) of every panel the records fill, in table order; MAN's phases only where records say."""
+    """(group, regime) of every panel the records fill, in table order (``regimes.regime_order``); MAN's phases only
+    where records say."""
     have = {(g, r["regime"]) for r in records for g in GROUPS if in_group(r, g)}
-    return [(k, g) for k in GROUPS for g in REGIMES if (k, g) in have and g in KIND_REGIMES[group_kind(k)]
-            and not (skip_clean and g == "Clean")]
+    return [(k, g) for k in GROUPS for g in rg.regime_order(g for _, g in have) if (k, g) in have
+            and not (skip_clean and g == rg.CLEAN)]
 
 
 def by_segment(records: list[dict], group: str, regime: str) -> tuple[list[str], dict[str, dict[str, list[dict]]]]:
@@ -222,7 +219,7 @@ def suite1_const_rows(records: list[dict]) -> list[dict]:
     an ``mse_const`` (a missing field or null: n/a)."""
     rows = []
     for kind, regime in _panels(records, skip_clean=False):
-        if regime != "Clean":
+        if regime != rg.CLEAN:
             continue
         methods, cell = by_segment(records, kind, regime)
         for m in methods:
@@ -272,7 +269,7 @@ def suite2_rows(records: list[dict]) -> tuple[list[dict], list[dict], list[dict]
         if kind == "NAV" and all(r.get("final_dist") is not None for m in methods for rs in cell[m].values()
                                  for r in rs):
             metrics += ("final_dist",)  # records since the final pose was recorded
-        in_bars = kind in KINDS  # the charts show the kinds; the MAN phases are table rows
+        in_bars = kind in rg.KINDS  # the charts show the kinds; the MAN phases are table rows
         key = {"sr": "success", "ec": "ec", "dist": "dist", "final_dist": "final_dist"}
         vals = {(m, k): segment_values(cell[m], key[k]) for m in methods for k in metrics}
         texts, means = {}, {}
@@ -440,10 +437,13 @@ def render(results: Sequence[str | os.PathLike], out: str | os.PathLike) -> dict
 
 
 def main(argv: list[str] | None = None) -> dict[str, Path]:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    import_plugins(argv)
     parser = argparse.ArgumentParser(prog="python -m egr_ms.eval report", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--results", nargs="+", required=True, help="results folders (or .jsonl files)")
     parser.add_argument("--out", required=True, help="folder for report.md, report.tex and the charts")
+    add_import_argument(parser, "a regime (its panels' place in the tables)")
     args = parser.parse_args(argv)
     try:
         paths = render(args.results, args.out)

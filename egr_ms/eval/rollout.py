@@ -35,7 +35,8 @@ import contextlib
 import json
 import logging
 from collections import OrderedDict
-from dataclasses import astuple, dataclass
+from collections.abc import Callable
+from dataclasses import dataclass
 from functools import partial
 
 import gymnasium as gym
@@ -44,7 +45,6 @@ import torch
 
 from egr_ms import layout
 from egr_ms.envs.room import wrap_angle
-from egr_ms.eval.regimes import DISTRACTORS
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
 
@@ -56,8 +56,10 @@ class TrialSpec:
     segment: object  # demos.benchmark.BenchmarkSegment
     regime: str
     trial: int
-    distractor_seed: int | None = None  # RealDistractor: place_distractors(seed=...) after the restore
-    distractors: tuple[str, str, int] = astuple(DISTRACTORS)  # (where, camera, count), regimes.DISTRACTORS
+    # the regime's scene hook (regimes.Regime.scene, pickled with the spec to a worker) and its seed, run after the
+    # restore: a worker need not know the regime, so one registered in the driver's process runs in every worker
+    scene: Callable[[object, int], None] | None = None
+    scene_seed: int | None = None
 
 
 @contextlib.contextmanager
@@ -171,9 +173,8 @@ class TrialEnv(gym.Env):
         from egr_ms.envs import restore
 
         restore(u, seg)  # a rebuilt scene (module docstring)
-        if spec.distractor_seed is not None:
-            where, camera, count = spec.distractors
-            u.place_distractors(where, camera=camera, count=count, seed=spec.distractor_seed)
+        if spec.scene is not None:
+            spec.scene(u, spec.scene_seed)
         self._trial = _Trial(spec, u)
         return self._observe(u.get_obs()), {"instruction": u.instructions[0]}
 

@@ -1,13 +1,15 @@
 """The study's headline: our numbers beside the paper's, and a plain verdict on each of its claims.
 
-Computed from the result records only (``report.load_records``), like the report. ``PAPER_SUITE1`` and
-``PAPER_SUITE2`` are the paper's Tables 1 and 2 (BEHAVIOR-1K, pi0.5 fine-tuned with LoRA; NAV n = 11,
-MAN n = 36). The claims checked, each with the numbers that decide it:
+Computed from the result records only (``report.load_records``), like the report. ``regimes.PAPER_SUITE1`` and
+``regimes.PAPER_SUITE2`` are the paper's Tables 1 and 2 (BEHAVIOR-1K, pi0.5 fine-tuned with LoRA; NAV n = 11,
+MAN n = 36). The panels are the registered regimes' (``regimes.panels``), and a regime's declaration says which
+claims read it. The claims checked, each with the numbers that decide it:
 
-1. entanglement: when only useless sensors are corrupted (NoUseless, UsefulOnly, SingleUseful), vanilla's action
-   deviation rises (Suite 1 Ratio > 0) or its success falls (Suite 2 SR below Clean), significantly in a cell;
-2. EGR improves success under NoUseless / UsefulOnly / SingleUseful over vanilla and over ModDrop (one-sided
-   paired Wilcoxon on per-segment SR, p < 0.05);
+1. entanglement: when only useless sensors are corrupted (the regimes with ``Regime.useless_only``), vanilla's
+   action deviation rises (Suite 1 Ratio > 0) or its success falls (Suite 2 SR below Clean), significantly in a
+   cell;
+2. EGR improves success under corrupted input (the regimes with ``Regime.corrupted_input``) over vanilla and over
+   ModDrop (one-sided paired Wilcoxon on per-segment SR, p < 0.05);
 3. Clean success is not hurt (EGR's Clean SR at least vanilla's minus one trial's worth);
 4. zero inference overhead (``bench train``'s inference ratio EGR / vanilla at most 1.1, when given);
 5. EGR lowers the action deviation under corruption (the paper's Table 1) below vanilla's and ModDrop's in its
@@ -24,24 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from egr_ms.eval import regimes as rg
 from egr_ms.eval import stats, tables
 from egr_ms.eval.report import by_segment, load_records, method_order, seed_mean, seed_rows, segment_values
 from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
-
-# paper Table 1 (Suite 1 Ratio %) and Table 2 (Suite 2 SR %), per (kind, regime) and method
-PAPER_SUITE1 = {("NAV", "SingleUseful"): {"vanilla": 31.4, "moddrop": 37.4, "egr": 15.8},
-                ("MAN", "NoUseless"): {"vanilla": 12.7, "moddrop": 10.9, "egr": 5.1},
-                ("MAN", "UsefulOnly"): {"vanilla": 158.5, "moddrop": 137.7, "egr": 121.8}}
-PAPER_SUITE2 = {("NAV", "Clean"): {"vanilla": 42.27, "moddrop": 40.00, "egr": 40.91},
-                ("NAV", "SingleUseful"): {"vanilla": 15.45, "moddrop": 15.45, "egr": 37.27},
-                ("MAN", "Clean"): {"vanilla": 12.50, "moddrop": 7.50, "egr": 16.39},
-                ("MAN", "NoUseless"): {"vanilla": 9.44, "moddrop": 6.81, "egr": 16.53},
-                ("MAN", "UsefulOnly"): {"vanilla": 2.78, "moddrop": 2.78, "egr": 6.11}}
-PANELS = (("NAV", "Clean"), ("NAV", "SingleUseful"), ("MAN", "Clean"), ("MAN", "NoUseless"), ("MAN", "UsefulOnly"),
-          ("touch", "Clean"), ("touch", "OneUseless"), ("touch", "SingleUseful"), ("touch", "RealDistractor"))
-CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "OneUseless", "RealDistractor")
-# only sensors without task evidence corrupted
-USELESS_CORRUPTED = ("NoUseless", "UsefulOnly", "SingleUseful", "OneUseless")
 
 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
@@ -101,12 +89,13 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
               "paper " + " / ".join(get_method(m).display for m in PAPER_METHODS)]
     rows = []
     sr = {}
-    for kind, regime in PANELS:
+    panels = rg.panels()
+    for kind, regime in panels:
         vals, _ = _suite2_sr(s2, kind, regime)
         if not vals:
             continue
         sr[kind, regime] = vals
-        paper = PAPER_SUITE2.get((kind, regime))
+        paper = rg.PAPER_SUITE2.get((kind, regime))
         rows.append([f"{kind} / {regime}", len(next(iter(vals.values()))),
                      *[tables.format_number(float(vals[m].mean()), 1) if m in vals else "—" for m in methods],
                      " / ".join(f"{paper[m]:.1f}" for m in PAPER_METHODS) if paper else "—"])
@@ -115,14 +104,14 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
               "** p < 0.01, one-sided Wilcoxon that the corruption raises the per-segment MSE).", ""]
     rows = []
     s1_ratio = {}
-    for kind, regime in PANELS:
-        if regime == "Clean":
+    for kind, regime in panels:
+        if regime == rg.CLEAN:
             continue
         r = _suite1_ratio(s1, kind, regime)
         if not r:
             continue
         s1_ratio[kind, regime] = r
-        paper = PAPER_SUITE1.get((kind, regime))
+        paper = rg.PAPER_SUITE1.get((kind, regime))
         rows.append([f"{kind} / {regime}", next(iter(r.values()))[1],
                      *[tables.format_number(r[m][0], 1, signed=True) + stats.significance_marker(r[m][2])
                        if m in r else "—" for m in methods],
@@ -147,11 +136,11 @@ def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[flo
     """Vanilla's Suite 2 SR change from Clean to ``regime`` (points, mean over the segments run in both), the
     segment count, the one-sided paired Wilcoxon p that the regime lowers the per-segment SR and that test's
     minimal detectable effect; None if unrun."""
-    per = {reg: by_segment(records, kind, reg)[1].get(BASELINE, {}) for reg in ("Clean", regime)}
-    common = sorted(set(per["Clean"]) & set(per[regime]))
+    per = {reg: by_segment(records, kind, reg)[1].get(BASELINE, {}) for reg in (rg.CLEAN, regime)}
+    common = sorted(set(per[rg.CLEAN]) & set(per[regime]))
     if not common:
         return None
-    clean, corrupt = (segment_values({s: per[reg][s] for s in common}, "success") for reg in ("Clean", regime))
+    clean, corrupt = (segment_values({s: per[reg][s] for s in common}, "success") for reg in (rg.CLEAN, regime))
     p = stats.wilcoxon_one_sided(corrupt, clean, "less").pvalue
     return float(corrupt.mean() - clean.mean()), len(common), p, _mde(corrupt - clean)
 
@@ -159,9 +148,10 @@ def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[flo
 def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[dict]) -> list[str]:
     out = []
     # 1. entanglement in vanilla: either suite, per cell
-    s1_cells = {k: v[BASELINE] for k, v in s1.items() if BASELINE in v and k[1] in USELESS_CORRUPTED}
-    s2_cells = {k: v for k in sr if k[1] in USELESS_CORRUPTED and (v := _vanilla_sr_change(s2_records, *k))}
-    cells = sorted(set(s1_cells) | set(s2_cells), key=PANELS.index)
+    useless = [n for n in rg.regime_names() if rg.get_regime(n).useless_only]
+    s1_cells = {k: v[BASELINE] for k, v in s1.items() if BASELINE in v and k[1] in useless}
+    s2_cells = {k: v for k in sr if k[1] in useless and (v := _vanilla_sr_change(s2_records, *k))}
+    cells = sorted(set(s1_cells) | set(s2_cells), key=rg.panels().index)
     shown = [k for k in cells if (k in s1_cells and s1_cells[k][0] > 0 and s1_cells[k][2] < 0.05)
              or (k in s2_cells and s2_cells[k][0] < 0 and s2_cells[k][2] < 0.05)]
     ok = None if not cells else (True if len(shown) == len(cells) else (False if not shown else "partly"))
@@ -174,8 +164,8 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
 
     out.append(f"1. *Vanilla is entangled*: corrupting only sensors the segment does not need raises its action "
                f"deviation (Suite 1 Ratio > 0, one-sided Wilcoxon on per-segment Delta, p < 0.05) or lowers its "
-               f"success (Suite 2 SR below Clean, one-sided paired Wilcoxon over segments, p < 0.05) in "
-               f"NoUseless, UsefulOnly and SingleUseful: {_verdict(ok)} ({len(shown)} of {len(cells)} cells). "
+               f"success (Suite 2 SR below {rg.CLEAN}, one-sided paired Wilcoxon over segments, p < 0.05) in "
+               f"{tables.join_and(useless)}: {_verdict(ok)} ({len(shown)} of {len(cells)} cells). "
                + "; ".join(cell_text(k) for k in cells) + ".")
     # 2. EGR beats the baselines under corruption: the exact Wilcoxon on per-segment SR (each segment's trials of
     # every seed pooled, i.e. seed-averaged), its minimal detectable effect, and over two or more seeds the
@@ -183,7 +173,7 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
     over_seeds = {(r["Condition"], r["Comparison"]): r for r in seed_rows(s2_records)[1]}
     tests = []
     for (kind, regime), vals in sr.items():
-        if regime not in CORRUPTED or PROPOSED not in vals:
+        if not rg.get_regime(regime).corrupted_input or PROPOSED not in vals:
             continue
         for b in (m for m in PAPER_METHODS if m != PROPOSED):
             if b in vals and len(vals[b]) == len(vals[PROPOSED]):
@@ -207,10 +197,10 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
                + ("; ".join(test_text(*t) for t in tests) or "no EGR records") + ".")
     # 3. Clean not hurt
     clean = [(k, float(v[PROPOSED].mean() - v[BASELINE].mean()), _mde(v[PROPOSED] - v[BASELINE]))
-             for (k, r), v in sr.items() if r == "Clean" and PROPOSED in v and BASELINE in v
+             for (k, r), v in sr.items() if r == rg.CLEAN and PROPOSED in v and BASELINE in v
              and len(v[PROPOSED]) == len(v[BASELINE])]
     ok = all(d >= -5.0 for _, d, _ in clean) if clean else None
-    out.append(f"3. *Clean success is not hurt* (EGR within 5 points of vanilla; MDE: the smallest difference a "
+    out.append(f"3. *{rg.CLEAN} success is not hurt* (EGR within 5 points of vanilla; MDE: the smallest difference a "
                f"paired test would detect here): {_verdict(ok)}. "
                + ("; ".join(f"{k}: {d:+.1f} points (MDE {m:.1f})" for k, d, m in clean) or "no EGR records") + ".")
     # 4. zero inference overhead
@@ -223,9 +213,9 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
 
 def _suite1_claim(s1_records: list[dict]) -> str:
     """Claim 5: EGR's Suite 1 Ratio below each baseline's in every training seed and over segments, in the paper's
-    Suite 1 cells (PAPER_SUITE1)."""
+    Suite 1 cells (``regimes.PAPER_SUITE1``)."""
     parts, wins, total, most_seeds = [], 0, 0, 0
-    for kind, regime in PAPER_SUITE1:
+    for kind, regime in rg.PAPER_SUITE1:
         ratios = _suite1_seed_ratios(s1_records, kind, regime)
         if PROPOSED not in ratios:
             continue

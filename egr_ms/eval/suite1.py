@@ -26,10 +26,10 @@ output. ``mse_const`` is null when no training demos were given or they hold no 
 
 Observations o_t: the demo's frames, reproduced by replaying ``seg.actions`` from the snapshot in a rebuilt scene
 (``envs.restore``), so nothing but the snapshot is stored. o_t^corrupt: the same frames with the regime's
-sensors blacked out (one draw per frame and sensor, generator seeded by (segment, regime); another operator with
-``operator=``, a name, ``module:function`` or callable, fresh per (segment, regime) if it keeps state); for
-RealDistractor a second replay with the distractors placed after the restore (seed
-``regimes.distractor_seed(segment)``).
+sensors (``regimes.corrupted_sensors``) blacked out (one draw per frame and sensor, generator seeded by (segment,
+regime); another operator with ``operator=``, a name, ``module:function`` or callable, fresh per (segment, regime)
+if it keeps state); for a regime with a scene hook (RealDistractor's distractors) the frames of a second replay,
+the hook run after the restore (seed ``regimes.scene_seed(segment)``).
 
 Noise: the flow-matching noise of frame t is drawn from a generator seeded by (segment, t), the same tensor for
 the full and the corrupted pass, every regime and every checkpoint (methods are compared on the same draws; with
@@ -59,8 +59,9 @@ from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog, check_setting
 log = logging.getLogger(__name__)
 
 
-def replay_frames(env, seg, distractor_seed: int | None = None) -> dict:
-    """The segment's frames 0..length-1 from the snapshot, replaying its demo actions.
+def replay_frames(env, seg, scene: rg.SceneHook | None = None) -> dict:
+    """The segment's frames 0..length-1 from the snapshot, replaying its demo actions; ``scene``, a regime's scene
+    hook, changes the scene after the restore (with the segment's ``regimes.scene_seed``).
 
     Returns ``images`` {sensor: uint8 (L, H, W, 3)}, ``state`` (L, 33) raw proprio and ``instruction``.
     """
@@ -68,9 +69,8 @@ def replay_frames(env, seg, distractor_seed: int | None = None) -> dict:
     from egr_ms.envs import restore
 
     restore(env, seg)
-    if distractor_seed is not None:
-        d = rg.DISTRACTORS
-        env.place_distractors(d.where, camera=d.camera, count=d.count, seed=distractor_seed)
+    if scene is not None:
+        scene(env, rg.scene_seed(seg.id))
     obs = env.get_obs()
     actions = torch.from_numpy(seg.actions)
     frames = []
@@ -125,13 +125,12 @@ def frame_noise(seg_id: str, frames: int, chunk: int, action_dim: int) -> torch.
 def corrupted_frames(seg, regime: str, clean: dict, env, operator: str | Operator = "erase"
                      ) -> tuple[dict[str, torch.Tensor], torch.Tensor]:
     """({sensor: float (L, 3, H, W)}, state (L, 33)): the segment's frames under ``regime`` (module docstring).
-    The state is the clean one except for RealDistractor, whose replay may differ physically (a bumped object)."""
-    if regime == "RealDistractor":
-        frames = replay_frames(env, seg, rg.distractor_seed(seg.id))
-        return float_views(frames["images"], layout.SENSORS), frames["state"]
-    views = float_views(clean["images"], layout.SENSORS)
+    The state is the clean one except under a scene hook, whose replay may differ physically (a bumped object)."""
+    scene = rg.get_regime(regime).scene
+    frames = clean if scene is None else replay_frames(env, seg, scene)
+    views = float_views(frames["images"], layout.SENSORS)
     gen = torch.Generator().manual_seed(rg.stable_seed("suite1", "corrupt", seg.id, regime))
-    return rg.corrupt_views(views, rg.regime_mask(seg, regime), layout.SENSORS, gen, operator=operator), clean["state"]
+    return rg.corrupt_views(views, rg.regime_mask(seg, regime), layout.SENSORS, gen, operator=operator), frames["state"]
 
 
 def check_segment_targets(records: Sequence[dict], ckpt_id: str, path: Path) -> None:
@@ -256,5 +255,5 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
                         frames=n, chunk=cfg.chunk, dims=list(seg.relevant_dims), scored_steps=int(mask.sum()),
                         mse_full=mse_full, mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
-                        pred_shift=float(shift.mean()), corrupted=list(seg.regimes[regime]), operator=operator))
+                        pred_shift=float(shift.mean()), corrupted=rg.corrupted_sensors(seg, regime), operator=operator))
     return out

@@ -1,11 +1,12 @@
 """Suite 2: closed-loop rollouts of every (segment, regime) pair, ``trials`` times per checkpoint (paper Sec. 4.2).
 
-A trial restores the segment's snapshot in a rebuilt scene (``envs.restore``), places distractors for
-RealDistractor, then alternates: the policy sees the current frame, with the regime's sensors blacked out by the
-evaluation operator (a fresh draw per frame and sensor; ``Suite2Config.operator`` picks another, and a stateful one
-starts afresh per trial and sensor, ``corruption.Operator``), predicts a chunk of H actions, and the env executes the
-first ``stride`` of them (default H / 2: 8 of the quick profile's 16, 16 of the paper's 32, pi0.5's practice of
-executing a prefix of the chunk open-loop before replanning), until segment success or the horizon budget.
+A trial restores the segment's snapshot in a rebuilt scene (``envs.restore``), runs the regime's scene hook if it has
+one (RealDistractor's distractors, ``regimes.Regime.scene``), then alternates: the policy sees the current frame,
+with the regime's sensors (``regimes.corrupted_sensors``) blacked out by the evaluation operator (a fresh draw per
+frame and sensor; ``Suite2Config.operator`` picks another, and a stateful one starts afresh per trial and sensor,
+``corruption.Operator``), predicts a chunk of H actions, and the env executes the first ``stride`` of them (default
+H / 2: 8 of the quick profile's 16, 16 of the paper's 32, pi0.5's practice of executing a prefix of the chunk
+open-loop before replanning), until segment success or the horizon budget.
 Metrics (success, EC, Dist) are defined in ``rollout``.
 
 Vectorised: ``num_envs`` trials run at once (``rollout.make_trial_vector``: in-process envs or one worker process
@@ -15,7 +16,7 @@ each) and one padded policy call serves all of them per replanning step. A finis
 Seeds, per (segment, trial) and never per checkpoint, so every method meets the same draws. The recorded
 ``seed = stable_seed(segment id, trial)``, and from it: the policy's flow-matching noise generator
 ``stable_seed("noise", seed)`` (the same in every regime), the corruption generator ``stable_seed("corrupt", seed,
-regime)``, and RealDistractor's placement seed ``regimes.distractor_seed(seed)``.
+regime)``, and the scene hook's seed ``regimes.scene_seed(seed)``.
 A trial's outcome then depends only on these seeds and the checkpoint, not on which trials share its policy calls
 (``policies.MIN_ROWS``) or which worker runs it (the rebuilt scene), so a resumed run reproduces the records of an
 uninterrupted one.
@@ -27,7 +28,7 @@ import json
 import logging
 from collections import deque
 from collections.abc import Sequence
-from dataclasses import astuple, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -93,8 +94,8 @@ def _start(seg, regime: str, trial: int, operator: Operator) -> tuple[_Live, Tri
                  torch.Generator().manual_seed(rg.stable_seed("noise", seed)),
                  torch.Generator().manual_seed(rg.stable_seed("corrupt", seed, regime)),
                  start_sequence(operator, layout.SENSORS))
-    spec = TrialSpec(seg, regime, trial, rg.distractor_seed(seed) if regime == "RealDistractor" else None,
-                     astuple(rg.DISTRACTORS))  # read at each trial: a caller may set another placement
+    scene = rg.get_regime(regime).scene  # read at each trial: a caller may register another (replace=True)
+    spec = TrialSpec(seg, regime, trial, scene, None if scene is None else rg.scene_seed(seed))
     return live, spec
 
 

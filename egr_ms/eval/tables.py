@@ -136,6 +136,15 @@ def format_fraction(k: int, n: int) -> str:
     return f"{k}/{n} ({100 * k / n:.0f}%)" if n else "n/a"
 
 
+def join_and(words: Sequence[str]) -> str:
+    """Words as prose lists them.
+
+    >>> join_and(["a"]), join_and(["a", "b"]), join_and(["a", "b", "c"])
+    ('a', 'a and b', 'a, b and c')
+    """
+    return " and ".join(w for w in (", ".join(words[:-1]), *words[-1:]) if w)
+
+
 def format_p(p: float, digits: int = 4, marker: str | None = None) -> str:
     """A p-value with `digits` decimals and its marker (computed from p unless given), as the significance tables.
 

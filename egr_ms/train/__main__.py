@@ -23,24 +23,13 @@ The run writes ``checkpoint.pt`` (atomic, for ``--resume``), ``metrics.csv`` and
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
 from egr_ms import methods
+from egr_ms.plugins import add_import_argument, import_plugins
 from egr_ms.train.checkpoint import CheckpointError
-
-
-def import_plugins(argv: list[str]) -> None:
-    """Import every ``--import MODULE`` of ``argv`` first: the methods they register get their flags."""
-    pre = argparse.ArgumentParser(add_help=False)
-    pre.add_argument("--import", action="append", dest="modules", default=[])
-    for name in pre.parse_known_args(argv)[0].modules:
-        try:
-            importlib.import_module(name)
-        except ImportError as e:
-            raise SystemExit(f"error: --import {name}: {e}") from None
 
 
 def parse_config(argv: list[str] | None = None):
@@ -54,8 +43,7 @@ def parse_config(argv: list[str] | None = None):
     for m in methods.METHODS.values():  # one flag per trainable method of the registry
         if m.flags and not m.is_variant:
             method.add_argument(m.flags[0], action="store_const", dest="method", const=m.name, help=m.help or None)
-    parser.add_argument("--import", action="append", dest="modules", default=[], metavar="MODULE",
-                        help="import MODULE first, e.g. one that registers a method (egr_ms.methods)")
+    add_import_argument(parser, "a method (egr_ms.methods)")
     parser.add_argument("--gating", choices=["evidence", "uniform"], default=None,
                         help="EGR ablation: 'uniform' weights every sensor equally")
     parser.add_argument("--gate", choices=["evidence", "contact"], default=None,
