@@ -140,8 +140,8 @@ CPU_TRAIN = TrainConfig(steps=5_000, batch_size=32, lr=1e-3, warmup_steps=100, n
 
 
 # Fine-tuning from the base (the paper's protocol): every method starts from the base's weights, tokenizer and
-# normalisers. 1,200 steps at lr 3e-4 (0.3x the base's lr, a 50-step warmup): against 600 steps, MAN and touch
-# gain for vanilla and EGR and NAV loses a few points (results/base, the fine-tuning curve)
+# normalisers. 1,200 steps at lr 3e-4 (0.3x the base's lr, a 50-step warmup), from the curve of 600 / 1,200 / 2,400
+# fine-tuning steps: MAN approach and touch peak at 1,200, NAV is flat (results/base, the fine-tuning curve)
 CPU_FINETUNE = replace(CPU_TRAIN, steps=1_200, lr=3e-4, warmup_steps=50)
 # The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps, 58 min
 # on 2 cores (results/base/curve: Clean success of its snapshots at 2,000-8,000 steps; MAN has flattened by 6,000,
