@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from egr_ms import pipeline
@@ -112,8 +113,6 @@ def main(argv: list[str] | None = None) -> dict:
             if args.methods else None
     except ValueError as e:
         parser.error(str(e))
-    from dataclasses import replace
-
     out = Path(args.out or f"runs/{profile.name}").resolve()  # jobs may start elsewhere: absolute paths
     results = Path(args.results or f"results/{profile.name}").resolve()
     plan = jobs(profile.name, seeds, methods, out, results)
