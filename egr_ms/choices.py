@@ -20,6 +20,14 @@ def choice_error(kind: str, value, choices: Iterable) -> ValueError:
     return ValueError(f"unknown {kind} {value!r}{hint}; choose from {', '.join(choices)}")
 
 
+def param(default, help: str, choices: Iterable | None = None):
+    """A config dataclass field with its ``--help`` line (and choices): what a method's config declares, so that
+    ``python -m egr_ms.train`` builds the method's flags from it (``methods.config_flags``)."""
+    from dataclasses import field
+
+    return field(default=default, metadata={"help": help, **({"choices": tuple(choices)} if choices else {})})
+
+
 def check_choice(kind: str, value, choices: Iterable):
     """``value`` if it is one of ``choices``, else ``choice_error``."""
     choices = list(choices)

@@ -267,10 +267,13 @@ def color_shift(images: torch.Tensor, generator: torch.Generator, gain: tuple[fl
 
 # --- the registry -----------------------------------------------------------------------------------------------
 
-# Evaluation operators by name: the paper's erasure (appendix Table 3; black fill, -1 in [-1, 1]) and two corruptions
-# no policy saw in training (the generalisation probe: EGR's training operator erases rectangles; does its
-# robustness carry over?)
-OPERATORS: dict[str, Operator] = {"erase": evaluation_erasure, "blur": gaussian_blur, "color": color_shift}
+# Operators by name: the paper's deployment erasure (appendix Table 3; black fill, -1 in [-1, 1]), what evaluation
+# corrupts with; its training operator C_m (Table 2, noise-filled rectangles), what EGR and augment train with
+# (``objective.EGRConfig.operator``); and two corruptions no policy saw in training (the generalisation probe:
+# does the robustness to erased rectangles carry over?)
+TRAINING_OPERATOR = "noise_rect"
+OPERATORS: dict[str, Operator] = {"erase": evaluation_erasure, TRAINING_OPERATOR: training_erasure,
+                                  "blur": gaussian_blur, "color": color_shift}
 
 
 def register_operator(name: str, operator: Operator, *, replace: bool = False) -> Operator:

@@ -47,7 +47,8 @@ from dataclasses import dataclass, field
 
 import torch
 
-from egr_ms.corruption import corrupt_sensors, training_erasure
+from egr_ms.choices import param
+from egr_ms.corruption import TRAINING_OPERATOR, corrupt_sensors, get_operator
 from egr_ms.policy import FlowPolicy, flow_target, images_to_float, interpolate, masked_mse, randn, sample_time
 
 ESTIMATORS = ("is", "full")
@@ -57,7 +58,7 @@ GATES = ("evidence", "contact")
 
 @dataclass(frozen=True)
 class ModDropConfig:
-    p: float = 0.25  # per-(sample, sensor) replacement probability (not given in the paper: our choice)
+    p: float = param(0.25, "per-(sample, sensor) probability of the mask token (the paper gives none: our choice)")
 
     def __post_init__(self):
         if not 0.0 <= self.p < 1.0:
@@ -65,24 +66,37 @@ class ModDropConfig:
 
 
 @dataclass(frozen=True)
+class AugmentConfig:
+    p: float = param(0.25, "per-(sample, sensor) probability of the corruption (our choice, = ModDrop's p)")
+    operator: str = param(TRAINING_OPERATOR, "the corruption: a registered operator or module:function (EGR's C_m)")
+
+    def __post_init__(self):
+        if not 0.0 <= self.p < 1.0:
+            raise ValueError(f"augment p must be in [0, 1), got {self.p}")
+        get_operator(self.operator)
+
+
+@dataclass(frozen=True)
 class EGRConfig:
     # --- EGR (appendix Table 1) ---
-    tau_low: float = 0.2  # knee below which w_inv is active
-    tau_high: float = 0.5  # knee above which w_suff is active
-    lambda_inv: float = 0.2  # weight of L_inv
-    lambda_suff: float = 0.1  # weight of L_suff (lambda_solo in the released code)
+    tau_low: float = param(0.2, "knee of the evidence below which w_inv is active")
+    tau_high: float = param(0.5, "knee of the evidence above which w_suff is active")
+    lambda_inv: float = param(0.2, "weight of L_inv")
+    lambda_suff: float = param(0.1, "weight of L_suff (lambda_solo in the released code)")
+    # the training corruption C_m (appendix Table 2: noise-filled rectangles), a registered operator or
+    # module:function; the evaluation corrupts with another (Table 3), as the paper does
+    operator: str = param(TRAINING_OPERATOR, "the training corruption C_m: a registered operator or module:function")
     # --- how the terms are computed ---
-    estimator: str = "is"  # "is": one sampled sensor per sample and term (Eq. 5); "full": all sensors (Eqs. 2-3)
-    detach_clean: bool = True  # stop-gradient on the clean velocity in L_inv / L_suff (paper silent, see above)
-    # --- ablations and baselines ---
-    gating: str = "evidence"  # "evidence": hinge weights of E; "uniform": every sensor weighted 1
-    use_global_gate: bool = True  # multiply the regularisers by G (Sec. 3.2); False ignores G
-    # "evidence": G as the paper defines it; "contact" (ablation, ours): G is also open while the pad touches a task
-    # object. Why: on a touch slide phi_task is high only on the feature, so G is shut on 84-92% of the slide's
-    # frames and the invariance to the useless cameras is never trained there
-    gate: str = "evidence"
-    augment_p: float = 0.25  # "augment": per-(sample, sensor) probability of C_m (our choice, = ModDrop's p)
-    moddrop: ModDropConfig = field(default_factory=ModDropConfig)
+    estimator: str = param("is", "importance-sampled, one sensor per sample and term (Eq. 5), or the full sum over "
+                           "sensors (Eqs. 2-3)", ESTIMATORS)
+    detach_clean: bool = param(True, "stop-gradient on the clean velocity in L_inv / L_suff (the paper is silent)")
+    # --- ablations ---
+    gating: str = param("evidence", "ablation: 'uniform' weights every sensor 1 (does the evidence matter?)", GATINGS)
+    use_global_gate: bool = param(True, "multiply the regularisers by the global gate G (Sec. 3.2)")
+    # "contact" (ablation, ours): G is also open while the pad touches a task object. Why: on a touch slide
+    # phi_task is high only on the feature, so G is shut on most of the slide's frames and the invariance to the
+    # useless cameras is never trained there
+    gate: str = param("evidence", "ablation: 'contact' also opens G while the pad touches a task object", GATES)
 
     def __post_init__(self):
         if not 0.0 < self.tau_low < self.tau_high < 1.0:
@@ -95,8 +109,7 @@ class EGRConfig:
             raise ValueError(f"unknown gating {self.gating!r}; choose from {', '.join(GATINGS)}")
         if self.gate not in GATES:
             raise ValueError(f"unknown gate {self.gate!r}; choose from {', '.join(GATES)}")
-        if not 0.0 <= self.augment_p < 1.0:
-            raise ValueError(f"augment_p must be in [0, 1), got {self.augment_p}")
+        get_operator(self.operator)
 
 
 # --- pure pieces -------------------------------------------------------------------------------------------
@@ -289,29 +302,29 @@ def flow_pass(policy: FlowPolicy, batch: Mapping, g: torch.Generator,
 # --- the built-in methods' losses (registered in egr_ms.methods) ---------------------------------------------
 
 
-def vanilla_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, **_) -> MethodLoss:
-    """The flow-matching loss alone."""
+def vanilla_loss(policy: FlowPolicy, batch: Mapping, cfg: None, g: torch.Generator, **_) -> MethodLoss:
+    """The flow-matching loss alone (vanilla has no settings: ``cfg`` is None)."""
     return MethodLoss(flow_pass(policy, batch, g))
 
 
-def augment_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, **_) -> MethodLoss:
-    """The flow loss on inputs where each (sample, sensor) is corrupted by C_m with probability ``augment_p``."""
-    sensors = policy.cfg.sensors
+def augment_loss(policy: FlowPolicy, batch: Mapping, cfg: AugmentConfig, g: torch.Generator, **_) -> MethodLoss:
+    """The flow loss on inputs where each (sample, sensor) is corrupted by ``cfg.operator`` with probability
+    ``cfg.p``."""
+    sensors, operator = policy.cfg.sensors, get_operator(cfg.operator)
 
     def corrupt(images: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         b, dev = batch["actions"].shape[0], batch["actions"].device
-        pick = sample_sensor_subset(b, len(sensors), cfg.augment_p, g, dev)
-        return corrupt_sensors(images, pick, sensors, training_erasure, g)
+        pick = sample_sensor_subset(b, len(sensors), cfg.p, g, dev)
+        return corrupt_sensors(images, pick, sensors, operator, g)
 
     return MethodLoss(flow_pass(policy, batch, g, corrupt_images=corrupt))
 
 
-def moddrop_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Generator, **_) -> MethodLoss:
-    """The flow loss with each (sample, sensor)'s tokens replaced by its mask token with probability ``moddrop.p``."""
+def moddrop_loss(policy: FlowPolicy, batch: Mapping, cfg: ModDropConfig, g: torch.Generator, **_) -> MethodLoss:
+    """The flow loss with each (sample, sensor)'s tokens replaced by its mask token with probability ``cfg.p``."""
     def drop(tokens: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
         b, dev = batch["actions"].shape[0], batch["actions"].device
-        return policy.drop_sensor_tokens(tokens, sample_sensor_subset(b, len(policy.cfg.sensors), cfg.moddrop.p, g,
-                                                                      dev))
+        return policy.drop_sensor_tokens(tokens, sample_sensor_subset(b, len(policy.cfg.sensors), cfg.p, g, dev))
 
     return MethodLoss(flow_pass(policy, batch, g, drop_tokens=drop))
 
@@ -324,7 +337,7 @@ def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Genera
     if batch["evidence"].shape[1] != len(sensors):
         raise ValueError(f"evidence has {batch['evidence'].shape[1]} columns for sensors {sensors}")
     f = flow_pass(policy, batch, g)
-    b, dev = amask.shape[0], amask.device
+    b, dev, operator = amask.shape[0], amask.device, get_operator(cfg.operator)
     target = f.v.detach() if cfg.detach_clean else f.v
     gate = batch["gate"]
     if cfg.gate == "contact":
@@ -335,9 +348,9 @@ def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Genera
     terms = {"inv": (w_inv, cfg.lambda_inv), "suff": (w_suff, cfg.lambda_suff)}
     pairs, corrupted = {}, []
     for name, (w, _) in terms.items():  # draws in a fixed order: inv's C_m and m*, then suff's
-        corrupted.append({s: training_erasure(f.images[s], g) for s in sensors})  # one draw per (sample, sensor)
+        corrupted.append({s: operator(f.images[s], g) for s in sensors})  # one draw per (sample, sensor)
         pairs[name] = sampled_pairs(w, g, skip_zero) if cfg.estimator == "is" else all_pairs(w, skip_zero)
-    metrics = {}
+    metrics = {"corrupted_passes": 0, "corrupted_rows": 0}  # the same columns every step (metrics.csv)
     # One corrupted pass for both terms: their rows stacked, each taking its own term's corrupted images.
     rows = torch.cat([p[0] for p in pairs.values()])
     losses = torch.zeros(0, dtype=f.v.dtype, device=dev)
@@ -363,7 +376,7 @@ def egr_loss(policy: FlowPolicy, batch: Mapping, cfg: EGRConfig, g: torch.Genera
     return MethodLoss(f, weighted, metrics)
 
 
-def method_loss(policy: FlowPolicy, batch: Mapping, loss_fn: Callable, cfg: EGRConfig | None = None,
+def method_loss(policy: FlowPolicy, batch: Mapping, loss_fn: Callable, cfg=None,
                 generator: torch.Generator | None = None, *, skip_zero: bool = True,
                 reencode_all: bool = False, flow_samples: int = 1) -> tuple[torch.Tensor, dict[str, float]]:
     """Loss of one collated batch for a method's ``loss_fn`` (``methods.LossFn``); returns (loss, metrics).
@@ -371,8 +384,8 @@ def method_loss(policy: FlowPolicy, batch: Mapping, loss_fn: Callable, cfg: EGRC
 
     batch: images {sensor: uint8 (B, H, W, 3)}, state (B, S), lang_tokens (B, L) long, lang_mask (B, L) bool,
     actions (B, H, A) and state already normalised, action_mask (B, H) bool, evidence (B, M) in sensor order,
-    gate (B,) bool; optional image_mask (B, M) bool. metrics: loss, L_flow, L_inv, L_suff (0 outside EGR),
-    inv_active / suff_active (fraction of (sample, sensor) pairs with a nonzero gated weight), gate_frac,
+    gate (B,) bool; optional image_mask (B, M) bool. metrics: loss, L_flow and the loss's own; EGR's: L_inv,
+    L_suff, inv_active / suff_active (fraction of (sample, sensor) pairs with a nonzero gated weight), gate_frac,
     corrupted_passes (velocity calls on corrupted inputs: at most one, both terms' rows stacked in it; "full"
     batches all of a term's active (sample, sensor) pairs into it, the compute of the paper's |M| passes) and
     corrupted_rows (samples in that call).
@@ -380,13 +393,11 @@ def method_loss(policy: FlowPolicy, batch: Mapping, loss_fn: Callable, cfg: EGRC
     ``flow_samples`` K > 1 averages L_flow over K (noise, time) draws per sample against the one prefix (the
     consistency terms use the first draw). The extra draws come after every other draw, so K = 1 is unchanged.
     """
-    cfg = cfg or EGRConfig()
     if generator is None:  # the corruption operators need an explicit generator: seed one from the global RNG
         generator = torch.Generator().manual_seed(int(torch.randint(2**62, ()).item()))
     out = loss_fn(policy, batch, cfg, generator, skip_zero=skip_zero, reencode_all=reencode_all)
     f = out.flow
-    metrics = {"L_flow": f.l_flow.item(), "L_inv": 0.0, "L_suff": 0.0, "corrupted_passes": 0, "corrupted_rows": 0}
-    metrics.update(out.metrics)
+    metrics = {"L_flow": f.l_flow.item(), **out.metrics}
     loss = f.l_flow
     for term in out.terms:
         loss = loss + term

@@ -22,7 +22,6 @@ import shutil
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +30,7 @@ from egr_ms.eval import tables
 from egr_ms.eval.regimes import CLEAN
 from egr_ms.eval.report import in_group
 from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
+from egr_ms.objective import EGRConfig
 
 PY = sys.executable
 GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
@@ -52,17 +52,6 @@ def folders(run: Path, scale: str, seed: int) -> tuple[Path, Path]:
     return f, f / "eval"
 
 
-def train(argv: list[str], scale: float) -> None:
-    """``python -m egr_ms.train --egr ARGV`` with both lambdas multiplied by ``scale`` (no CLI flag for them yet)."""
-    from egr_ms.train.__main__ import parse_config, resolve_init
-    from egr_ms.train.trainer import train as train_run
-
-    _, cfg, args, out = parse_config(["--egr", *argv])
-    egr = replace(cfg.egr, lambda_inv=cfg.egr.lambda_inv * scale, lambda_suff=cfg.egr.lambda_suff * scale)
-    train_run(replace(cfg, egr=egr), args.data, out, resume=args.resume, threads=args.threads,
-              init=resolve_init(args, args.profile_obj))
-
-
 def point(run: Path, scale: str, seed: int) -> None:
     ckpt_dir, ev = folders(run, scale, seed)
     if not (ckpt_dir / "policy.pt").exists():
@@ -70,9 +59,11 @@ def point(run: Path, scale: str, seed: int) -> None:
             raise SystemExit(f"error: vanilla's seed-{seed} fine-tune {ckpt_dir} is missing "
                              "(scripts/finetune_curve.sh)")
         ckpt_dir.mkdir(parents=True, exist_ok=True)
-        cmd = [PY, __file__, "train-one", "--scale", scale, "--", "--profile", "quick", "--init",
-               "egr_ms/bases/quick.pt", "--seed", str(seed), "--data", str(run / "demos/train"), "--out",
-               str(ckpt_dir), "--threads", "1"] + (["--resume"] if (ckpt_dir / "checkpoint.pt").exists() else [])
+        paper = EGRConfig()
+        cmd = [PY, "-m", "egr_ms.train", "--egr", "--egr.lambda_inv", f"{paper.lambda_inv * int(scale):g}",
+               "--egr.lambda_suff", f"{paper.lambda_suff * int(scale):g}", "--profile", "quick", "--seed", str(seed),
+               "--data", str(run / "demos/train"), "--out", str(ckpt_dir), "--threads", "1"]
+        cmd += ["--resume"] if (ckpt_dir / "checkpoint.pt").exists() else []
         with open(ckpt_dir / "train.log", "a") as log:
             subprocess.run(cmd, check=True, stdout=log, stderr=subprocess.STDOUT)
     name = "vanilla" if scale == "0" else f"egr_x{scale}"
@@ -173,12 +164,6 @@ def plot(found: dict, path: Path) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    argv = list(sys.argv[1:] if argv is None else argv)
-    if argv[:1] == ["train-one"]:  # internal: one training process
-        sep = argv.index("--")
-        scale = float(argv[argv.index("--scale") + 1])
-        train(argv[sep + 1:], scale)
-        return
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("action", choices=["run", "report"])
     p.add_argument("--run", default="runs/quick")

@@ -18,14 +18,10 @@ trained under one operator holds under the other. Writes ``OUT/regularisers[_<op
 from __future__ import annotations
 
 import argparse
-from dataclasses import replace
 from pathlib import Path
-from unittest import mock
 
 import torch
 
-from egr_ms import objective
-from egr_ms.corruption import get_operator
 from egr_ms.demos.dataset import DemoDataset
 from egr_ms.eval import tables
 from egr_ms.normalize import QuantileNormalizer
@@ -76,15 +72,12 @@ def main(argv: list[str] | None = None) -> list[dict]:
     g = torch.Generator().manual_seed(args.seed)
     order = torch.randperm(len(data), generator=g)[: args.batches * args.batch_size].tolist()
     indices = [order[i:i + args.batch_size] for i in range(0, len(order), args.batch_size)]
-    cfg = replace(EGRConfig(), estimator="full")  # the paper's gates and lambdas; every sensor, no sampling
-    # the objective's one training operator, swapped for the run of this script only
-    swap = mock.patch.object(objective, "training_erasure", get_operator(args.operator)) if args.operator else \
-        mock.patch.object(objective, "training_erasure", objective.training_erasure)
+    # the paper's gates and lambdas; every sensor, no sampling; C_m: EGR's training operator unless --operator
+    cfg = EGRConfig(estimator="full", **({"operator": args.operator} if args.operator else {}))
     rows = []
     for spec in args.ckpts:
         name, path = spec.split("=", 1)
-        with swap:
-            r = probe(Path(path), data, indices, cfg, args.seed)
+        r = probe(Path(path), data, indices, cfg, args.seed)
         rows.append({"checkpoint": name, "method": r["method"], "L_flow": f"{r['L_flow']:.4f}",
                      "L_inv": f"{r['L_inv']:.5f}", "L_suff": f"{r['L_suff']:.5f}",
                      "lambda-weighted share %": f"{r['share']:.1f}", "frames": r["frames"]})

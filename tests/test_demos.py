@@ -284,22 +284,25 @@ def test_the_idle_wrist_sees_a_patterned_table_top(demos):
     assert rgb[table].astype(float).std(0).mean() > 8.0
 
 
-def test_the_plain_tables_control_drops_only_the_pattern(monkeypatch):
+def test_the_plain_tables_control_drops_only_the_pattern_and_is_an_env_option():
     import gymnasium as gym
     import sapien
 
-    from egr_ms.envs import room
+    import egr_ms.envs  # noqa: F401  (registers the tasks)
 
-    def table_shapes() -> int:
-        env = gym.make(TASK)
+    def table_shapes(**options) -> tuple[int, dict]:
+        env = gym.make(TASK, **options)
         body = env.unwrapped.table._objs[0].find_component_by_type(sapien.render.RenderBodyComponent)
-        n = len(body.render_shapes)
+        n, recorded = len(body.render_shapes), env.unwrapped.env_options
         env.close()
-        return n
+        return n, recorded
 
-    patterned = table_shapes()
-    monkeypatch.setenv(room.PLAIN_TABLES_ENV, "1")
-    assert table_shapes() == patterned - 1  # the top, legs and collision shapes stay
+    patterned, recorded = table_shapes()
+    assert recorded == {"base_deadband": 0.0, "plain_tables": False}
+    plain, recorded = table_shapes(plain_tables=True)
+    assert plain == patterned - 1 and recorded["plain_tables"] is True  # the top, legs and collision shapes stay
+    with pytest.raises(ValueError, match="env option plain_tables='yes' must be a bool"):
+        gym.make(TASK, plain_tables="yes")
 
 
 def test_dart_noise_perturbs_the_executed_actions_and_keeps_the_experts_labels(demos, tmp_path):

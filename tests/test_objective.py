@@ -8,6 +8,7 @@ import torch
 from egr_ms.corruption import training_erasure
 from egr_ms.methods import trainable_names, training_loss
 from egr_ms.objective import (
+    AugmentConfig,
     EGRConfig,
     ModDropConfig,
     corrupted_velocity,
@@ -209,12 +210,13 @@ def test_skipping_zero_weight_rows_and_reencoding_change_nothing(estimator):
 def test_training_loss_metrics_and_methods():
     pol = policy()
     batch = egr_batch()
-    for method in trainable_names():
-        loss, metrics = training_loss(pol, batch, method, EGRConfig(), torch.Generator().manual_seed(0))
+    for method in trainable_names():  # each with its own config's defaults
+        loss, metrics = training_loss(pol, batch, method, None, torch.Generator().manual_seed(0))
         assert torch.isfinite(loss) and metrics["loss"] == pytest.approx(loss.item())
-        assert {"L_flow", "L_inv", "L_suff", "corrupted_passes", "corrupted_rows"} <= set(metrics)
-        if method != "egr":
-            assert metrics["corrupted_passes"] == 0 and metrics["L_inv"] == metrics["L_suff"] == 0.0
+        if method == "egr":
+            assert {"L_flow", "L_inv", "L_suff", "corrupted_passes", "corrupted_rows"} <= set(metrics)
+        else:  # a method logs the metrics it has, no zero columns for EGR's
+            assert set(metrics) == {"L_flow", "loss"}, method
     loss, m = training_loss(pol, batch, "egr", EGRConfig(), torch.Generator().manual_seed(0))
     E, G = batch["evidence"], batch["gate"]
     assert m["corrupted_passes"] == 1  # both terms' rows in one pass
@@ -224,10 +226,12 @@ def test_training_loss_metrics_and_methods():
     # rows with W > 0 after the gate: inv rows 0, 3, 4; suff rows 0, 3, 4
     assert m["corrupted_rows"] == 6
     # same seed, same flow loss across methods that share the clean pass
-    _, v = training_loss(pol, batch, "vanilla", EGRConfig(), torch.Generator().manual_seed(0))
+    _, v = training_loss(pol, batch, "vanilla", None, torch.Generator().manual_seed(0))
     assert v["L_flow"] == pytest.approx(m["L_flow"])
     with pytest.raises(ValueError, match="vanilla"):
-        training_loss(pol, batch, "dropout", EGRConfig())
+        training_loss(pol, batch, "dropout")
+    with pytest.raises(ValueError, match="method moddrop takes a ModDropConfig, got EGRConfig"):
+        training_loss(pol, batch, "moddrop", EGRConfig())
 
 
 def test_gate_off_runs_no_corrupted_pass():
@@ -270,11 +274,24 @@ def test_detach_clean_changes_gradient_not_value():
 def test_moddrop_and_augment_change_the_clean_pass():
     pol = policy()
     batch = egr_batch()
-    base = training_loss(pol, batch, "vanilla", EGRConfig(), torch.Generator().manual_seed(0))[1]["L_flow"]
-    for method in ("moddrop", "augment"):
-        cfg = EGRConfig(augment_p=0.9, moddrop=ModDropConfig(p=0.9))
+    base = training_loss(pol, batch, "vanilla", None, torch.Generator().manual_seed(0))[1]["L_flow"]
+    for method, cfg in (("moddrop", ModDropConfig(p=0.9)), ("augment", AugmentConfig(p=0.9))):
         other = training_loss(pol, batch, method, cfg, torch.Generator().manual_seed(0))[1]["L_flow"]
         assert not math.isclose(base, other, rel_tol=1e-4), method
+
+
+def test_the_training_operator_is_a_config_field():
+    """EGR's C_m is ``EGRConfig.operator``: the default is the registered training erasure, another operator changes
+    the regularisers (not L_flow), and an unknown name is refused by name."""
+    pol, batch = policy(), egr_batch()
+    _, paper = training_loss(pol, batch, "egr", EGRConfig(), torch.Generator().manual_seed(0))
+    _, same = training_loss(pol, batch, "egr", EGRConfig(operator="egr_ms.corruption:training_erasure"),
+                            torch.Generator().manual_seed(0))
+    _, black = training_loss(pol, batch, "egr", EGRConfig(operator="erase"), torch.Generator().manual_seed(0))
+    assert same["L_inv"] == paper["L_inv"] and black["L_flow"] == paper["L_flow"]
+    assert not math.isclose(black["L_inv"], paper["L_inv"], rel_tol=1e-4)
+    with pytest.raises(ValueError, match="unknown corruption operator 'nois_rect'"):
+        EGRConfig(operator="nois_rect")
 
 
 def one_pass_per_term(pol: FlowPolicy, batch: dict, cfg: EGRConfig, g: torch.Generator) -> tuple[torch.Tensor, dict]:

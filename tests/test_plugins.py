@@ -255,9 +255,12 @@ def test_every_registered_method_resolves_and_its_flags_train_it_under_its_name(
         _, cfg, _, out = parse_config([*flags, "--profile", "smoke"])
         assert cfg.method == (m.trains or name) and out == f"runs/smoke/train/{name}"
         # the ablations train what their names say, written out here rather than read back from the registry
-        gating, gate = dict(egr_uniform=("uniform", "evidence"), egr_contact=("evidence", "contact")).get(
-            name, ("evidence", "evidence"))
-        assert (cfg.egr.gating, cfg.egr.gate) == (gating, gate), name
+        config = {"vanilla": "NoneType", "moddrop": "ModDropConfig", "augment": "AugmentConfig"}.get(name, "EGRConfig")
+        assert type(cfg.method_config).__name__ == config, name  # each method its own settings
+        if config == "EGRConfig":
+            gating, gate = dict(egr_uniform=("uniform", "evidence"), egr_contact=("evidence", "contact")).get(
+                name, ("evidence", "evidence"))
+            assert (cfg.method_config.gating, cfg.method_config.gate) == (gating, gate), name
 
 
 @pytest.fixture
@@ -277,20 +280,67 @@ def demos(tmp_path_factory):
     return out
 
 
+# the README's "a method" example, as a user's module would hold it
+L1_MODULE = '''
+from dataclasses import dataclass
+
+from egr_ms.choices import param
+from egr_ms.methods import Method, register_method
+from egr_ms.objective import MethodLoss, flow_pass
+from egr_ms.policy import flow_target
+
+
+@dataclass(frozen=True)
+class L1Config:
+    weight: float = param(0.1, "weight of the L1 term")
+
+
+def l1_loss(policy, batch, cfg, generator, **_):
+    f = flow_pass(policy, batch, generator)
+    l1 = (f.v - flow_target(batch["actions"], f.noise)).abs()[batch["action_mask"]].mean()
+    return MethodLoss(f, terms=[cfg.weight * l1], metrics={"L_l1": l1.item()})
+
+
+register_method(Method("l1", l1_loss, display="L1 flow", flags=("--l1",), config=L1Config))
+'''
+
+
 def test_a_method_registered_outside_the_package_trains_from_the_cli(toy_method, demos, tmp_path, monkeypatch):
+    """A user's module registers a method with its own config: ``--import`` it, its flag selects it, its field is a
+    flag of its own, the checkpoint stores the setting, its metric is a column of metrics.csv and a panel of the
+    training curves."""
+    import csv
+
+    from PIL import Image
+
+    from egr_ms.eval.tables import training_curves
     from egr_ms.train import threads
     from egr_ms.train.__main__ import main
     from egr_ms.train.trainer import TrainConfig
 
     monkeypatch.setenv("OMP_NUM_THREADS", "1")
     monkeypatch.setattr(threads, "REGISTRY", tmp_path / "thread_registry")
+    (tmp_path / "user_methods_l1.py").write_text(L1_MODULE)
+    monkeypatch.syspath_prepend(str(tmp_path))
     small = ["--profile", "smoke", "--steps", "2", "--batch-size", "4", "--num-workers", "0", "--data", str(demos)]
     base = main(["--pretrain", *small, "--out", str(tmp_path / "base")])
+    try:
+        l1 = main(["--import", "user_methods_l1", "--l1", "--l1.weight", "0.3", *small, "--out", str(tmp_path / "l1"),
+                   "--init", base["policy"]])
+        assert l1["method"] == "l1" and l1["loss"] == pytest.approx(l1["L_flow"] + 0.3 * l1["L_l1"], rel=1e-5)
+        assert load_checkpoint(l1["policy"])["train_config"]["method_config"] == {"weight": 0.3}
+        with open(tmp_path / "l1" / "metrics.csv", newline="") as f:
+            header = next(csv.reader(f))
+        assert header[:4] == ["step", "loss", "L_flow", "L_l1"] and "L_inv" not in header
+        png = training_curves(tmp_path / "curves.png", {"l1": tmp_path / "l1" / "metrics.csv"})
+        assert Image.open(png).size[0] == round(3 * 3.2 * 120)  # panels L_flow, L_l1, lr
+    finally:
+        methods.METHODS.pop("l1", None)
     summary = main(["--toy-l1", *small, "--out", str(tmp_path / "run"), "--init", base["policy"]])
     assert summary["method"] == "toy_l1" and summary["steps"] == 2
     assert summary["base"] == weights_id(load_checkpoint(base["policy"])["model"])  # fine-tuned from the base
     assert summary["loss"] == pytest.approx(summary["L_flow"] + 0.1 * summary["L_l1"], rel=1e-5)
-    assert summary["L_inv"] == 0.0  # training_loss's defaults for terms the method does not have
+    assert "L_inv" not in summary  # a method logs only the terms it has
     runner = PolicyRunner.load(summary["policy"])
     assert runner.method == "toy_l1" and method_name(runner) == "toy_l1"
     assert methods.method_order(["egr", "toy_l1", "vanilla", "other"]) == ["vanilla", "toy_l1", "other", "egr"]

@@ -257,16 +257,27 @@ def test_the_gel_is_a_sprung_slab_that_the_policy_does_not_read_as_a_joint(env):
     assert obs["agent"]["qpos"].shape[-1] == agent.robot.get_qpos().shape[-1] - 1 == 20
 
 
-def test_a_numeric_control_that_is_not_a_number_is_refused_by_name(monkeypatch):
-    from egr_ms.choices import env_number
+def test_the_base_deadband_is_an_env_option_that_zeroes_small_base_commands():
+    """``gym.make(task, base_deadband=0.05)`` sets the base controller's deadband: a small command leaves the base
+    where it is, the default env drives it; a deadband that is not a number is refused by name."""
+    import gymnasium as gym
 
-    monkeypatch.setenv("EGR_BASE_DEADBAND", "wide")
-    with pytest.raises(ValueError, match="EGR_BASE_DEADBAND='wide' is not a number"):
-        env_number("EGR_BASE_DEADBAND", float, 0.0)
-    monkeypatch.setenv("EGR_BASE_DEADBAND", "0.05")
-    assert env_number("EGR_BASE_DEADBAND", float, 0.0) == 0.05
-    monkeypatch.delenv("EGR_BASE_DEADBAND")
-    assert env_number("EGR_BASE_DEADBAND", float, 0.0) == 0.0
+    def base_moved(**options) -> float:
+        env = gym.make("EGR-PushBlock-v0", obs_mode="state_dict", **options)
+        env.reset(seed=0)
+        start = env.unwrapped.agent.robot.get_qpos()[0, :3].clone()
+        action = torch.zeros(env.action_space.shape)
+        action[..., 0] = 0.04  # normalised x command, under the deadband
+        for _ in range(5):
+            env.step(action)
+        moved = float((env.unwrapped.agent.robot.get_qpos()[0, :3] - start).abs().max())
+        env.close()
+        return moved
+
+    assert base_moved() > 1e-3
+    assert base_moved(base_deadband=0.05) < 1e-4
+    with pytest.raises(ValueError, match="env option base_deadband='wide' must be a float"):
+        gym.make("EGR-PushBlock-v0", base_deadband="wide")
 
 
 def _press(env, depths_mm):

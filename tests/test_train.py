@@ -144,8 +144,14 @@ def test_cli_errors_name_the_problem(capsys):
         main(["--profile", "quik"])
     assert "unknown profile 'quik' (did you mean 'quick'?)" in capsys.readouterr().err
     with pytest.raises(SystemExit):
-        main(["--moddrop", "--gating", "uniform"])
-    assert "only apply to --egr" in capsys.readouterr().err
+        main(["--moddrop", "--egr.gating", "uniform"])
+    assert "--egr.gating sets another method's config, not moddrop's" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--egr", "--egr.gating", "random"])
+    assert "invalid choice: 'random'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["--egr", "--egr.tau_low", "0.7"])
+    assert "need 0 < tau_low < tau_high < 1" in capsys.readouterr().err
     for flags, message in ((["--keep-every", "0"], "--keep-every must be >= 1, got 0"),
                            (["--flow-samples", "0"], "flow_samples must be >= 1, got 0"),
                            (["--keypoints", "-1"], "keypoints must be >= 0, got -1")):

@@ -32,6 +32,7 @@ import torch
 
 from egr_ms.demos import trajectory as tj
 from egr_ms.demos.noise import NO_NOISE, ActionNoise
+from egr_ms.env_options import add_env_option_argument, check_env_options, parse_env_options, recorded_env_options
 from egr_ms.fileio import remove_stale_temporaries, write_json
 
 OBS_MODE = "rgb+segmentation"
@@ -135,11 +136,14 @@ def settle_steps(task_id: str) -> int:
     return REGISTERED_ENVS[task_id].cls.SETTLE_STEPS
 
 
-def env_info(task_id: str) -> dict:
+def env_info(task_id: str, env_options: dict | None = None) -> dict:
+    """ManiSkill's ``env_info`` of a trajectory file: its ``env_kwargs`` rebuild the env that recorded it (with our
+    env options, ``envs.base_env.ENV_OPTIONS``, so that a replay or a reader sees the controls it ran under)."""
     from mani_skill.utils.registration import REGISTERED_ENVS
 
     return dict(env_id=task_id, max_episode_steps=REGISTERED_ENVS[task_id].max_episode_steps,
-                env_kwargs=dict(obs_mode=OBS_MODE, control_mode=CONTROL_MODE, sim_backend="physx_cpu"))
+                env_kwargs=dict(obs_mode=OBS_MODE, control_mode=CONTROL_MODE, sim_backend="physx_cpu",
+                                **check_env_options(env_options or {})))
 
 
 def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNoise = NO_NOISE) -> dict:
@@ -160,6 +164,7 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNo
     rec.frame(obs, info)
     perturb = NoiseInjector(noise, u, seed) if noise.active else None
     horizon = env_info(task_id)["max_episode_steps"]
+    options = u.env_options
 
     def expert_step(settling: bool = False) -> dict:
         label = expert.act()
@@ -182,12 +187,12 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNo
             meta["settle_steps"] = settle
         if perturb:
             meta["action_noise"] = asdict(noise)
-        tj.write_episode(task_dir, seed, rec.arrays(), meta, env_info(task_id))
+        tj.write_episode(task_dir, seed, rec.arrays(), meta, env_info(task_id, options))
     return dict(success=success, frames=len(rec.obs) if success else 0, seconds=time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------------------------------- workers
-_ENVS: dict = {}  # per process: task id -> env (built on first use; a worker keeps its scenes between episodes)
+_ENVS: dict = {}  # per process: (task id, env options) -> env (built on first use; a worker keeps its scenes)
 
 
 def _worker_init() -> None:
@@ -199,13 +204,14 @@ def _worker_init() -> None:
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
 
 
-def _run_job(job: tuple[str, int, str, ActionNoise]) -> tuple[str, int, dict]:
+def _run_job(job: tuple[str, int, str, ActionNoise, dict]) -> tuple[str, int, dict]:
     import gymnasium as gym
 
-    task_id, seed, out, noise = job
-    if task_id not in _ENVS:
-        _ENVS[task_id] = gym.make(task_id, obs_mode=OBS_MODE, control_mode=CONTROL_MODE)
-    return task_id, seed, record_episode(_ENVS[task_id], task_id, seed, Path(out) / task_id, noise)
+    task_id, seed, out, noise, env_options = job
+    key = (task_id, tuple(sorted(env_options.items())))
+    if key not in _ENVS:
+        _ENVS[key] = gym.make(task_id, obs_mode=OBS_MODE, control_mode=CONTROL_MODE, **env_options)
+    return task_id, seed, record_episode(_ENVS[key], task_id, seed, Path(out) / task_id, noise)
 
 
 # ---------------------------------------------------------------------------------------------------- driver
@@ -219,7 +225,8 @@ class TaskProgress:
     failed: list[int]
 
     @classmethod
-    def scan(cls, out: Path, task_id: str, noise: ActionNoise = NO_NOISE) -> TaskProgress:
+    def scan(cls, out: Path, task_id: str, noise: ActionNoise = NO_NOISE, env_options: dict | None = None
+             ) -> TaskProgress:
         task_dir = out / task_id
         task_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(task_dir)
@@ -233,6 +240,10 @@ class TaskProgress:
             if settle != want:
                 raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json holds {settle} settle frames after success, "
                                          f"{task_id} now records {want} (SETTLE_STEPS): collect into another --out")
+            had_options, want_options = recorded_env_options(meta), env_info(task_id, env_options)["env_kwargs"]
+            if any(want_options[k] != v for k, v in had_options.items()):
+                raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json was recorded with env options {had_options}, "
+                                         f"this run asks for {env_options or 'the defaults'}: use another --out")
             had = meta["episodes"][0].get("action_noise")
             if had != (asdict(noise) if noise.active else None):
                 raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json was collected with action noise {had}, this "
@@ -261,8 +272,9 @@ class TaskProgress:
 
 
 def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, num_workers: int = 1,
-            progress: bool = True, noise: ActionNoise = NO_NOISE) -> dict[str, dict]:
-    """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``.
+            progress: bool = True, noise: ActionNoise = NO_NOISE, env_options: dict | None = None) -> dict[str, dict]:
+    """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``, in envs made
+    with ``env_options`` (``envs.base_env.ENV_OPTIONS``; recorded in each file's ``env_kwargs``).
 
     Resumes what is on disk. Returns per task: ``kept`` (episodes on disk in the seed range), ``failed``,
     ``frames`` (of the kept episodes), ``new_frames`` and ``seconds`` (of the episodes run now); and
@@ -272,7 +284,9 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
 
     out = Path(out)
     max_attempts = 2 * episodes + 10  # a broken expert must not loop forever over seeds
-    progress_by_task = {t: TaskProgress.scan(out, t, noise) for t in tasks}
+    env_options = dict(env_options or {})
+    check_env_options(env_options)  # a bad name or value fails before any worker starts
+    progress_by_task = {t: TaskProgress.scan(out, t, noise, env_options) for t in tasks}
     stats = {t: dict(new_frames=0, seconds=0.0) for t in tasks}
     pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init) if num_workers > 1 else None
     if pool is None:
@@ -282,7 +296,7 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
         total = sum(max(0, episodes - sum(1 for s in p.kept if s >= seed)) for p in progress_by_task.values())
         bar = progress_bar(total=total, desc="collect", unit="ep", disable=not progress)
         while True:
-            jobs = [(t, s, str(out), noise) for t, p in progress_by_task.items()
+            jobs = [(t, s, str(out), noise, env_options) for t, p in progress_by_task.items()
                     for s in p.next_seeds(seed, episodes, max_attempts)]
             if not jobs:
                 break
@@ -351,6 +365,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--noise-base", type=float, default=0.0, help="DART: std of the base command's noise (NAV)")
     parser.add_argument("--noise-arm", type=float, default=0.0, help="DART: std of the active arm's noise (MAN)")
     parser.add_argument("--noise-hold", type=int, default=ActionNoise.hold, help="DART: steps a noise draw is held")
+    add_env_option_argument(parser)
     args = parser.parse_args(argv)
     try:
         tasks = list(egr_ms.envs.TASK_IDS) if args.task == "all" else [egr_ms.envs.check_task_id(args.task)]
@@ -360,10 +375,12 @@ def main(argv: list[str] | None = None) -> dict:
         parser.error("--episodes and --num-workers must be at least 1")
     try:
         noise = ActionNoise(args.noise_base, args.noise_arm, args.noise_hold)
+        env_options = parse_env_options(args.env_option)
     except ValueError as e:
         parser.error(str(e))
     try:
-        summary = collect(tasks, args.episodes, args.seed, args.out, args.num_workers, noise=noise)
+        summary = collect(tasks, args.episodes, args.seed, args.out, args.num_workers, noise=noise,
+                          env_options=env_options)
     except tj.TrajectoryError as e:
         parser.exit(2, f"error: {e}\n")
     print_summary(summary)

@@ -20,9 +20,10 @@ their own handles).
 
 from __future__ import annotations
 
+import json
 import os
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,7 @@ import torch
 from egr_ms import layout
 from egr_ms.choices import choice_error
 from egr_ms.demos import trajectory as tj
+from egr_ms.env_options import recorded_env_options
 
 SKILL_INDEX = {"NAV": 0, "MAN": 1}
 STATE_DIM = 33
@@ -71,6 +73,7 @@ class Episode:
     gate: np.ndarray  # (T+1,)
     segment: np.ndarray  # (T+1,)
     pad_on_task: np.ndarray  # (T+1,) bool: the pad touches a task object of its segment (trajectory.pad_on_task)
+    env_options: dict = field(default_factory=dict)  # the env options it was recorded with (egr_ms.env_options)
 
     @property
     def steps(self) -> int:
@@ -116,15 +119,20 @@ def find_episodes(root: str | os.PathLike, tasks: Sequence[str] | None = None,
 
 def read_episode_meta(task: str, seed: int, json_path: Path) -> dict:
     """The episode's entry of its checked JSON (``trajectory.read_meta``), which must be an episode of ``task``."""
+    return _checked_meta(task, json_path)["episodes"][0]
+
+
+def _checked_meta(task: str, json_path: Path) -> dict:
     meta = tj.read_meta(json_path)
     if meta["env_info"]["env_id"] != task:
         raise tj.TrajectoryError(f"{json_path} is an episode of {meta['env_info']['env_id']}, found under {task}/")
-    return meta["episodes"][0]
+    return meta
 
 
 def load_episode(task: str, seed: int, json_path: Path) -> Episode:
     """Read an episode's metadata and small per-frame arrays (not its images)."""
-    ep = read_episode_meta(task, seed, json_path)
+    meta = _checked_meta(task, json_path)
+    ep, options = meta["episodes"][0], recorded_env_options(meta)
     with tj.reading(json_path.with_suffix(".h5"), seed) as g:
         agent = tj.read_tree(g["obs/agent"])
         segment, contact_id = g["segment"][:], g["obs/extra/tactile_contact_id"][:]
@@ -135,7 +143,7 @@ def load_episode(task: str, seed: int, json_path: Path) -> Episode:
         return Episode(task=task, seed=seed, h5_path=json_path.with_suffix(".h5"), instruction=ep["instruction"],
                        language=tuple(ep.get("language", ())), segments=ep["segments"],
                        actions=g[tj.label_key(g)][:], state=state_vector(agent).numpy(), evidence=g["evidence"][:],
-                       gate=g["gate"][:], segment=segment, pad_on_task=on_task)
+                       gate=g["gate"][:], segment=segment, pad_on_task=on_task, env_options=options)
 
 
 def load_actions(task: str, seed: int, json_path: Path) -> EpisodeActions:
@@ -166,7 +174,7 @@ class DemoDataset(torch.utils.data.Dataset):
             raise ValueError(f"unknown sensors {unknown}; choose from {', '.join(layout.SENSORS)}")
         if horizon < 1:
             raise ValueError(f"horizon must be at least 1, got {horizon}")
-        self.horizon, self.sensors = horizon, tuple(sensors)
+        self.root, self.horizon, self.sensors = Path(root), horizon, tuple(sensors)
         self.episodes = [load_episode(*e) for e in find_episodes(root, tasks, seeds)]
         self.index = np.array([(i, t) for i, ep in enumerate(self.episodes) for t in range(ep.steps)], dtype=np.int64)
         self._files: dict[int, object] = {}  # episode index -> open h5 group (per process)
@@ -225,6 +233,14 @@ class DemoDataset(torch.utils.data.Dataset):
     def all_states(self) -> np.ndarray:
         """(N, S) the state at every frame that has an action."""
         return np.concatenate([ep.state[:-1] for ep in self.episodes])
+
+    def env_options(self) -> dict:
+        """The env options every episode was recorded with; data that mixes several is refused."""
+        seen = {json.dumps(ep.env_options, sort_keys=True) for ep in self.episodes}
+        if len(seen) > 1:
+            raise tj.TrajectoryError(f"the episodes under {self.root} were recorded with different env options "
+                                     f"({', '.join(sorted(seen))}): train on one kind at a time")
+        return json.loads(seen.pop())
 
     def instructions(self) -> list[str]:
         return sorted({ep.instruction for ep in self.episodes})

@@ -21,14 +21,13 @@ from mani_skill.utils.structs.types import SimConfig
 
 from egr_ms import layout
 from egr_ms.choices import choice_error
+from egr_ms.env_options import ENV_OPTIONS, check_env_options
 from egr_ms.envs import tactile
-from egr_ms.envs.robot import CONTROL_MODES, MobileBimanual
+from egr_ms.envs.robot import CONTROL_MODES, BaseVelController, MobileBimanual
 from egr_ms.envs.robot_urdf import ROBOT_UID, ROBOT_UIDS
 from egr_ms.envs.tactile_pad import TactilePad
 
 CAMERA_FIELDS = ("width", "height", "fov", "near", "far", "pose", "shader_pack")
-
-
 def check_sensor_configs(sensor_configs: dict | None) -> None:
     """Reject unknown sensor names or fields in a ``sensor_configs`` override with a clear message.
 
@@ -68,9 +67,13 @@ class BimanualEnv(BaseEnv):
     floor_color = (0.55, 0.50, 0.45, 1.0)
 
     def __init__(self, *args, robot_uids=ROBOT_UID, control_mode: str | None = None,
-                 sensor_configs: dict | None = None, **kwargs):
+                 sensor_configs: dict | None = None, base_deadband: float = ENV_OPTIONS["base_deadband"],
+                 plain_tables: bool = ENV_OPTIONS["plain_tables"], **kwargs):
         if control_mode is not None and control_mode not in CONTROL_MODES:
             raise choice_error("control mode", control_mode, CONTROL_MODES)
+        # set before ManiSkill's __init__, which loads the agent and the scene
+        self.env_options = check_env_options(dict(base_deadband=base_deadband, plain_tables=plain_tables))
+        self.plain_tables = self.env_options["plain_tables"]
         check_sensor_configs(sensor_configs)
         kwargs.setdefault("obs_mode", "rgb+segmentation")
         kwargs.setdefault("reward_mode", "sparse")  # imitation only: the reward is task success
@@ -93,6 +96,9 @@ class BimanualEnv(BaseEnv):
 
     def _load_agent(self, options: dict):
         super()._load_agent(options, sapien.Pose())
+        for ctrl in self.agent.controller.controllers.values():
+            if isinstance(ctrl, BaseVelController):
+                ctrl.deadband = self.env_options["base_deadband"]
 
     def _build_floor(self, size: float = 20.0):
         """A flat box floor: two triangles' worth of rendering, unlike ManiSkill's textured ground."""

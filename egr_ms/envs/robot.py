@@ -30,7 +30,6 @@ from mani_skill.agents.registration import register_agent
 from mani_skill.sensors.camera import CameraConfig
 
 from egr_ms import sensors
-from egr_ms.choices import env_number
 from egr_ms.envs import robot_urdf as U
 from egr_ms.envs import room
 
@@ -41,12 +40,6 @@ REST_ARM = {"yaw": 0.0, "shoulder": -0.2, "elbow": 1.2, "forearm_roll": 0.0, "wr
 
 # Per-step limits of the normalised actions (control at 20 Hz).
 BASE_VEL = (0.6, 0.6, 1.2)  # m/s, m/s, rad/s
-# Optional deadband on the base command (a control, off by default): a command whose every normalised component
-# is under EGR_BASE_DEADBAND is zero, as some base drivers do. Why it exists: the flow policies leak small base
-# commands (~0.01, 6 mm/s) into touch slides, whose demos hold the base still; the experts command either 0 or at
-# least 0.146, so a deadband under that changes no demo (results/diagnosis/README.md, section 14, measured it).
-BASE_DEADBAND_ENV = "EGR_BASE_DEADBAND"
-BASE_DEADBAND = env_number(BASE_DEADBAND_ENV, float, 0.0)
 GRIPPER_FRICTION = 2.0  # fingers and tactile pad: rubber-like, so thin objects do not slip out of a grasp
 # The compliant gel (robot_urdf._tactile_pad): a passive spring-damper on the slab's slide along the pad normal. The
 # stiffness sets the force a press of a given depth makes; the damping, a little over critical for the slab's mass
@@ -103,11 +96,13 @@ def deadband(action: torch.Tensor, threshold: float) -> torch.Tensor:
 
 
 class BaseVelController(PDBaseVelController):
-    """ManiSkill's base velocity controller with an optional deadband (``BASE_DEADBAND``) on the normalised
-    command."""
+    """ManiSkill's base velocity controller with an optional deadband on the normalised command (the env's
+    ``base_deadband``, which sets ``deadband`` after building the agent)."""
+
+    deadband: float = 0.0
 
     def set_action(self, action):
-        super().set_action(deadband(torch.as_tensor(action), BASE_DEADBAND))
+        super().set_action(deadband(torch.as_tensor(action), self.deadband))
 
 
 class BaseVelControllerConfig(PDBaseVelControllerConfig):

@@ -7,7 +7,6 @@ the GPU simulation is initialised). Colours of task objects come from ``TRAIN_PA
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +46,6 @@ TABLE_HALF = (0.30, 0.60)
 TABLE_TOP = 0.55
 STANDOFF = 0.35
 QUAD_OBJ = Path(__file__).parent / "assets" / "quad.obj"
-PLAIN_TABLES_ENV = "EGR_PLAIN_TABLES"  # "1": plain table tops, for the control run (scripts/texture_control.sh)
 TABLE_CELLS = (24, 48)  # 2.5 cm cells on the table top (x by y)
 # Where furniture is built, under the floor, out of the way until ``_initialize_episode`` places it (ManiSkill warns
 # about a builder without an initial pose, which it would put at the origin, inside the robot)
@@ -108,8 +106,10 @@ def build_compound(scene, name: str, boxes: list[tuple[list[float], list[float]]
     return builder.build_kinematic(name) if body_type == "kinematic" else builder.build_static(name)
 
 
-def build_table(scene, name: str, half: tuple[float, float], height: float, color=WOOD) -> Actor:
-    """Table whose origin is the centre of its top surface's footprint on the floor (top at ``height``)."""
+def build_table(scene, name: str, half: tuple[float, float], height: float, color=WOOD, patterned: bool = True
+                ) -> Actor:
+    """Table whose origin is the centre of its top surface's footprint on the floor (top at ``height``);
+    ``patterned=False``: a plain top (the env's ``plain_tables``, the texture control)."""
     hx, hy = half
     leg = 0.03
     boxes = [([hx, hy, 0.02], [0, 0, height - 0.02])]
@@ -117,7 +117,7 @@ def build_table(scene, name: str, half: tuple[float, float], height: float, colo
         for sy in (-1, 1):
             boxes.append(([leg, leg, (height - 0.04) / 2], [sx * (hx - leg), sy * (hy - leg), (height - 0.04) / 2]))
     builder = scene.create_actor_builder()
-    if os.environ.get(PLAIN_TABLES_ENV) != "1":  # the patterned top: a textured square 1 mm over the top's surface
+    if patterned:  # a textured square 1 mm over the top's surface
         builder.add_visual_from_file(str(QUAD_OBJ), sapien.Pose([0, 0, height + 0.001]), scale=(2 * hx, 2 * hy, 1),
                                      material=_table_top_material())
     return build_compound(scene, name, boxes, color, builder=builder)

@@ -60,8 +60,10 @@ class Policy:
 
 def method_name(runner: PolicyRunner) -> str:
     """The registry's name for the checkpoint's training config (``methods.run_name``): its method, or the variant
-    its EGRConfig fields make it (egr with uniform gating is ``egr_uniform``)."""
-    return run_name(runner.method, runner.train_config.get("egr", {}))
+    its config's fields make it (egr with uniform gating is ``egr_uniform``). Checkpoints from before methods
+    owned their configs kept EGR's fields under ``egr``."""
+    tc = runner.train_config
+    return run_name(runner.method, tc.get("method_config") or tc.get("egr"))
 
 
 def parse_ckpt(text: str) -> tuple[str | None, str]:
@@ -165,6 +167,7 @@ def untrained_checkpoint(path: str | os.PathLike, instructions: Sequence[str], m
         return QuantileNormalizer(-torch.ones(dim), torch.ones(dim)).state_dict()
 
     return save_checkpoint(path, model=model.state_dict(), policy_config=asdict(cfg),
-                           train_config=dict(method=method, egr=dict(gating=gating), seed=seed, untrained=True),
+                           train_config=dict(method=method, seed=seed, untrained=True,
+                                             method_config=dict(gating=gating) if method == "egr" else None),
                            tokenizer=WordTokenizer.build(list(instructions)).to_dict(),
                            state_norm=identity(STATE_DIM), action_norm=identity(cfg.action_dim), step=0)

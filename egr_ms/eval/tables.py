@@ -369,7 +369,14 @@ def bar_chart(
     return _replace_atomically(path, lambda tmp: fig.savefig(tmp, format=fmt))
 
 
-TRAINING_CURVES = ("L_flow", "L_inv", "L_suff", "lr")  # the metrics.csv columns training_curves draws
+def curve_columns(columns: Sequence[str]) -> list[str]:
+    """The metrics.csv columns ``training_curves`` draws: every loss (``loss`` aside, the sum: ``L_*`` columns,
+    whichever a method logs) and the learning rate.
+
+    >>> curve_columns(["step", "loss", "L_flow", "L_l1", "grad_norm", "lr"])
+    ['L_flow', 'L_l1', 'lr']
+    """
+    return [c for c in columns if c.startswith("L_")] + (["lr"] if "lr" in columns else [])
 
 
 def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
@@ -384,7 +391,8 @@ def read_metrics(path: str | os.PathLike) -> dict[str, np.ndarray]:
 
 
 def training_curves(path: str | os.PathLike, runs: Mapping[str, str | os.PathLike], smooth: int = 10) -> Path:
-    """One panel per ``TRAINING_CURVES`` metric against the step, one line per run (name -> its metrics.csv).
+    """One panel per loss column any run logs (``curve_columns``, in the runs' order) and the learning rate against
+    the step, one line per run (name -> its metrics.csv).
 
     Losses are drawn on a log scale as a running mean over ``smooth`` logged rows (the raw rows are one batch
     each); a method without a metric (vanilla has no L_inv) draws nothing in that panel. Written atomically."""
@@ -393,19 +401,21 @@ def training_curves(path: str | os.PathLike, runs: Mapping[str, str | os.PathLik
 
     if not runs:
         raise ValueError("training_curves needs at least one run")
-    fig = Figure(figsize=(3.2 * len(TRAINING_CURVES), 3.0), dpi=120)
+    metrics = {name: read_metrics(csv_path) for name, csv_path in runs.items()}
+    keys = list(dict.fromkeys(k for m in metrics.values() for k in curve_columns(list(m))))
+    keys = [k for k in keys if k != "lr"] + ["lr"] * any("lr" in m for m in metrics.values())
+    fig = Figure(figsize=(3.2 * len(keys), 3.0), dpi=120)
     FigureCanvasAgg(fig)
-    axes = fig.subplots(1, len(TRAINING_CURVES))
-    for i, (name, csv_path) in enumerate(runs.items()):
-        m = read_metrics(csv_path)
-        for ax, key in zip(axes, TRAINING_CURVES, strict=True):
+    axes = np.atleast_1d(fig.subplots(1, len(keys)))
+    for i, (name, m) in enumerate(metrics.items()):
+        for ax, key in zip(axes, keys, strict=True):
             y = m.get(key)
             if y is None or not np.isfinite(y).any() or (key != "lr" and not np.nanmax(y) > 0):
                 continue
             if key != "lr" and smooth > 1 and len(y) >= smooth:
                 y = np.convolve(np.nan_to_num(y), np.ones(smooth) / smooth, mode="valid")
             ax.plot(m["step"][len(m["step"]) - len(y):], y, label=name, linewidth=1, color=f"C{i}")  # one per run
-    for ax, key in zip(axes, TRAINING_CURVES, strict=True):
+    for ax, key in zip(axes, keys, strict=True):
         ax.set_title(key)
         ax.set_xlabel("step")
         if key != "lr" and ax.lines:

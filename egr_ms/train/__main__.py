@@ -2,14 +2,17 @@
 
 Usage:
     python -m egr_ms.train --pretrain [--data demos/pretrain] [--out runs/<profile>/base]   # the base, once
-    python -m egr_ms.train [--egr | --moddrop | --augment] [--gating uniform] [--data demos/train] [--out DIR]
+    python -m egr_ms.train [--egr | --moddrop | --augment] [--egr.gating uniform] [--data demos/train] [--out DIR]
                            [--init BASE | --scratch] [--steps N] [--batch-size N] [--profile quick|smoke|paper]
                            [--threads N] [--resume]
+    python -m egr_ms.train --egr --egr.lambda_inv 2.0 --egr.lambda_suff 1.0   # a method's own settings
     torchrun --nproc-per-node 2 -m egr_ms.train --egr ...    # DDP (gloo on the CPU, nccl on CUDA)
-    python -m egr_ms.train --import mypkg.methods --l1 ...   # a method mypkg.methods registers (egr_ms.methods)
+    python -m egr_ms.train --import mypkg.methods --l1 --l1.weight 0.3  # a method mypkg.methods registers
 
-``--augment`` trains the flow loss on inputs corrupted by EGR's training operator with no consistency terms (is
-EGR just augmentation?); ``--egr --gating uniform`` weights every sensor equally (does the evidence matter?).
+Each method's settings are flags ``--<method>.<field>``, one per field of its config dataclass
+(``egr_ms.methods``; ``--help`` lists them with their defaults). ``--augment`` trains the flow loss on inputs
+corrupted by EGR's training operator with no consistency terms (is EGR just augmentation?); ``--egr --egr.gating
+uniform`` weights every sensor equally (does the evidence matter?).
 Every method fine-tunes the profile's pretrained base (the paper's protocol, ``egr_ms.train.base``) with the
 profile's fine-tuning recipe: by default the published base (``egr_ms/bases/<profile>.pt``) when its provenance is
 what this checkout builds, else ``runs/<profile>/base/policy.pt`` when it is; ``--init PATH`` names another base,
@@ -44,14 +47,6 @@ def parse_config(argv: list[str] | None = None):
         if m.flags and not m.is_variant:
             method.add_argument(m.flags[0], action="store_const", dest="method", const=m.name, help=m.help or None)
     add_import_argument(parser, "a method (egr_ms.methods)")
-    parser.add_argument("--gating", choices=["evidence", "uniform"], default=None,
-                        help="EGR ablation: 'uniform' weights every sensor equally")
-    parser.add_argument("--gate", choices=["evidence", "contact"], default=None,
-                        help="EGR ablation: 'contact' also opens the global gate while the pad touches a task object")
-    parser.add_argument("--estimator", choices=["is", "full"], default=None,
-                        help="EGR: importance-sampled (paper) or full sum over sensors")
-    parser.add_argument("--grad-through-clean", action="store_true",
-                        help="EGR: let the consistency terms' gradient flow into the clean prediction too")
     start = parser.add_mutually_exclusive_group()
     start.add_argument("--pretrain", action="store_true",
                        help="train the profile's base (vanilla, its pretraining recipe; default --data demos/pretrain)")
@@ -76,6 +71,7 @@ def parse_config(argv: list[str] | None = None):
     parser.add_argument("--threads", type=int, default=None,
                         help="torch threads of this process (default: its share of the cores other runs leave free)")
     parser.add_argument("--resume", action="store_true", help="continue out/checkpoint.pt on the same schedule")
+    settings = methods.config_flags(parser)  # --<method>.<field>, from each method's config dataclass
     args = parser.parse_args(argv)
     if args.threads is not None and args.threads < 1:
         parser.error(f"--threads must be >= 1, got {args.threads}")
@@ -89,13 +85,19 @@ def parse_config(argv: list[str] | None = None):
     method = args.method or methods.BASELINE
     if args.pretrain and method != methods.BASELINE:
         parser.error(f"--pretrain trains the base with the flow loss alone (vanilla), not {method}")
-    if method != methods.PROPOSED and (args.gating or args.gate or args.estimator or args.grad_through_clean):
-        parser.error("--gating, --gate, --estimator and --grad-through-clean only apply to --egr")
-    egr = cfg.egr
-    egr = replace(egr, **{k: v for k, v in dict(gating=args.gating, gate=args.gate, estimator=args.estimator).items()
-                          if v})
-    if args.grad_through_clean:
-        egr = replace(egr, detach_clean=False)
+    given = {field: v for dest, (m, field) in settings.items() if (v := getattr(args, dest)) is not None
+             and m == method}
+    foreign = sorted(f"--{m}.{field}" for dest, (m, field) in settings.items()
+                     if getattr(args, dest) is not None and m != method)
+    if foreign:
+        parser.error(f"{', '.join(foreign)} set{'s' if len(foreign) == 1 else ''} another method's config, not "
+                     f"{method}'s")
+    try:
+        method_config = methods.make_config(method, cfg.method_config if cfg.method == method else None)
+        if given:
+            method_config = replace(method_config, **given)
+    except ValueError as e:
+        parser.error(str(e))
     overrides = dict(steps=args.steps, batch_size=args.batch_size, lr=args.lr, seed=args.seed,
                      num_workers=args.num_workers, flow_samples=args.flow_samples,
                      balance=args.balance)
@@ -108,10 +110,10 @@ def parse_config(argv: list[str] | None = None):
     if overrides.get("steps", cfg.steps) <= cfg.warmup_steps:  # a short --steps run keeps 10% warmup
         overrides["warmup_steps"] = overrides["steps"] // 10
     try:
-        cfg = replace(cfg, method=method, egr=egr, **overrides)
+        cfg = replace(cfg, method=method, method_config=method_config, **overrides)
     except ValueError as e:
         parser.error(str(e))
-    name = methods.run_name(method, asdict(egr))
+    name = methods.run_name(method, asdict(method_config) if method_config is not None else {})
     out = args.out or (f"runs/{profile.name}/base" if args.pretrain else
                        f"runs/{profile.name}/{'scratch' if args.scratch else 'train'}/{name}")
     args.data = args.data or ("demos/pretrain" if args.pretrain else "demos/train")
@@ -156,7 +158,8 @@ def main(argv: list[str] | None = None) -> dict:
     except (CheckpointError, TrajectoryError, ValueError) as e:
         parser.exit(2, f"error: {e}\n")
     if "policy" in summary:
-        keys = ("method", "steps", "base", "loss", "L_flow", "L_inv", "L_suff", "median_step_s", "policy")
+        keys = ("method", "steps", "base", "loss", *(k for k in summary if k.startswith("L_")), "median_step_s",
+                "policy")
         width = max(len(k) for k in keys)
         for k in keys:
             v = summary.get(k)

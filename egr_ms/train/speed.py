@@ -64,7 +64,7 @@ def step_time(cfg: PolicyConfig, batch: dict, method: str, estimator: str = "is"
     elif compile_target != "eager":
         raise ValueError(f"unknown compile target {compile_target!r}; choose from {', '.join(COMPILE_TARGETS)}")
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, betas=(0.9, 0.95))
-    egr = EGRConfig(estimator=estimator)
+    egr = EGRConfig(estimator=estimator) if method == "egr" else None  # None: the method's defaults
     times = []
     for k in range(warmup + steps):
         t0 = time.perf_counter()

@@ -15,16 +15,17 @@ import json
 import math
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.methods import trainable, training_loss
+from egr_ms.methods import make_config, trainable, training_loss
 from egr_ms.normalize import QuantileNormalizer
-from egr_ms.objective import EGRConfig
 from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from egr_ms.train.threads import ThreadClaim, claim_threads, one_thread_worker
@@ -65,10 +66,13 @@ class TrainConfig:
     log_every: int = 10
     ckpt_every: int = 500
     policy: PolicyConfig = field(default_factory=PolicyConfig)
-    egr: EGRConfig = field(default_factory=EGRConfig)
+    # the method's own settings (``methods.Method.config``: EGRConfig for egr, ModDropConfig for moddrop ...): None
+    # means its defaults, a dict (a checkpoint's) is built into the dataclass; vanilla has none
+    method_config: Any = None
 
     def __post_init__(self):
         trainable(self.method)
+        object.__setattr__(self, "method_config", make_config(self.method, self.method_config))
         for name in ("steps", "batch_size", "log_every", "ckpt_every", "flow_samples"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
@@ -90,7 +94,7 @@ class LossModule(torch.nn.Module):
         self.policy, self.cfg = policy, cfg
 
     def forward(self, batch: dict, generator: torch.Generator):
-        return training_loss(self.policy, batch, self.cfg.method, self.cfg.egr, generator,
+        return training_loss(self.policy, batch, self.cfg.method, self.cfg.method_config, generator,
                              flow_samples=self.cfg.flow_samples)
 
 
@@ -309,7 +313,8 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
         num_workers=cfg.num_workers, persistent_workers=False, worker_init_fn=one_thread_worker)
     meta = dict(policy_config=asdict(cfg.policy), train_config=asdict(cfg), tokenizer=tokenizer.to_dict(),
                 state_norm=state_norm.state_dict(), action_norm=action_norm.state_dict(),
-                data_fingerprint=fingerprint, data=str(data), sensors=list(cfg.policy.sensors),
+                data_fingerprint=fingerprint, data=str(data), env_options=dataset.env_options(),
+                sensors=list(cfg.policy.sensors),
                 action_layout=dict(dim=layout.ACTION_DIM), base=base_id,
                 **({"provenance": provenance} if provenance is not None else {}))
     log_path = out / "metrics.csv"
@@ -336,7 +341,7 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
         grad_norm = torch.nn.utils.clip_grad_norm_(model.parameters(), cfg.grad_clip)
         opt.step()
         times.append(time.perf_counter() - t0)
-        last = dict(step=step + 1, lr=lr, grad_norm=float(grad_norm), step_time=times[-1], **metrics)
+        last = dict(step=step + 1, **metrics, lr=lr, grad_norm=float(grad_norm), step_time=times[-1])
         if (step + 1) % cfg.log_every == 0 or step + 1 == cfg.steps:
             rows.append(last)
         bar.update(1)
@@ -364,29 +369,58 @@ def _to(batch: dict, device: str) -> dict:
     return {k: _to(v, device) if isinstance(v, dict) else v.to(device) for k, v in batch.items()}
 
 
-LOG_FIELDS = ("step", "loss", "L_flow", "L_inv", "L_suff", "inv_active", "suff_active", "gate_frac",
-              "corrupted_passes", "corrupted_rows", "lr", "grad_norm", "step_time")
+FIRST_FIELDS = ("step", "loss", "L_flow")  # metrics.csv's first columns; then the method's metrics, in its order
+
+
+def log_fields(rows: list[dict], have: Sequence[str] = ()) -> list[str]:
+    """metrics.csv's columns: ``have`` (the file's header), then every key of ``rows`` not in it, the first
+    columns first: a method's metrics are whatever its loss returns.
+
+    >>> log_fields([{"step": 1, "L_flow": 0.1, "L_l1": 0.2, "lr": 1e-3, "loss": 0.3}])
+    ['step', 'loss', 'L_flow', 'L_l1', 'lr']
+    """
+    fields = list(have) or [k for k in FIRST_FIELDS if any(k in r for r in rows)]
+    for r in rows:
+        fields += [k for k in r if k not in fields]
+    return fields
 
 
 def _append_log(path: Path, rows: list[dict]) -> None:
-    new = not path.exists()
+    if not rows:
+        return
+    have = []
+    if path.exists():
+        with open(path, newline="") as f:
+            have = next(csv.reader(f), [])
+    fields = log_fields(rows, have)
+    if have and fields != have:  # a metric the file lacks (a rare metric's first row): rewrite with the new column
+        with open(path, newline="") as f:
+            old = list(csv.DictReader(f))
+        _write_log(path, fields, old + rows)
+        return
     with open(path, "a", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=LOG_FIELDS, extrasaction="ignore")
-        if new:
+        w = csv.DictWriter(f, fieldnames=fields)
+        if not have:
             w.writeheader()
         w.writerows(rows)
         f.flush()
+
+
+def _write_log(path: Path, fields: list[str], rows: list[dict]) -> None:
+    from egr_ms.fileio import atomic_path
+
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
+        w.writeheader()
+        w.writerows(rows)
 
 
 def _truncate_log(path: Path, step: int) -> None:
     """Drop log rows past the checkpoint a run resumes from (they will be logged again)."""
     if not path.exists():
         return
-    with open(path) as f:
-        rows = [r for r in csv.DictReader(f) if int(r["step"]) <= step]
-    from egr_ms.fileio import atomic_path
-
-    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=LOG_FIELDS)
-        w.writeheader()
-        w.writerows(rows)
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        rows = [r for r in reader if int(r["step"]) <= step]
+        fields = list(reader.fieldnames or [])
+    _write_log(path, fields, rows)

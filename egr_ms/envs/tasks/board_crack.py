@@ -67,7 +67,7 @@ class BoardCrackEnv(SlideToFeatureTask):
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
-        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP, patterned=not self.plain_tables)
         color, parked = room.TRAIN_PALETTE["red"], sapien.Pose(room.PARKED)
         self.board_base = actors.build_box(self.scene, [BOARD_HALF_W, BASE_HALF_L, BASE_HALF_H], color,
                                            "board_base", body_type="kinematic", initial_pose=parked)

@@ -58,7 +58,7 @@ class FetchDeliverEnv(SegmentedTask):
         hx, hy = COUNTER_HALF
         self.counter = room.build_compound(self.scene, "counter", [([hx, hy, TABLE_TOP / 2], [0, 0, TABLE_TOP / 2])],
                                            COUNTER_COLOR)
-        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP, patterned=not self.plain_tables)
         self.tray = room.build_bin(self.scene, "tray", TRAY_HALF, TRAY_RIM)
         self.cup = actors.build_box(self.scene, list(CUP_HALF), room.TRAIN_PALETTE["red"], "cup",
                                     initial_pose=sapien.Pose([0, 0, -4]))

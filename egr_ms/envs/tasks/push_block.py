@@ -42,7 +42,7 @@ class PushBlockEnv(SegmentedTask):
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
-        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP, patterned=not self.plain_tables)
         # a flat square of tape: seen by the cameras, no collision
         self.target = room.build_compound(self.scene, "target", [([TARGET_HALF, TARGET_HALF, 0.001], [0, 0, 0.001])],
                                           room.TRAIN_PALETTE["green"], collision=False)

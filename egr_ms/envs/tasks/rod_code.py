@@ -66,7 +66,7 @@ class RodCodeEnv(SlideToFeatureTask):
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
-        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP, patterned=not self.plain_tables)
         color = room.TRAIN_PALETTE["red"]
         self.rod = actors.build_box(self.scene, list(ROD_HALF), color, "rod", body_type="kinematic",
                                     initial_pose=sapien.Pose(room.PARKED))

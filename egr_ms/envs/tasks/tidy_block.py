@@ -45,7 +45,7 @@ class TidyBlockEnv(SegmentedTask):
 
     def _load_scene(self, options: dict):
         room.build_room(self.scene)
-        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP)
+        self.table = room.build_table(self.scene, "table", TABLE_HALF, TABLE_TOP, patterned=not self.plain_tables)
         self.bin = room.build_bin(self.scene, "bin", BIN_HALF)
         self.block = room.build_block(self.scene, "block", BLOCK_HALF, room.TRAIN_PALETTE["red"])
 
