@@ -10,6 +10,7 @@ from egr_ms.choices import check_choice
 from egr_ms.envs import maniskill_logs
 from egr_ms.envs import robot as _robot  # noqa: F401  (registers the agent)
 from egr_ms.envs import sensor_check as _sensor_check  # noqa: F401
+from egr_ms.envs.distractors import drop_other_distractors
 from egr_ms.envs.tasks import TASK_IDS, TASKS, TOUCH_TASK_IDS, segment_kind
 
 SCENE_IDS: tuple[str, ...] = ("EGR-SensorCheck-v0",)
@@ -41,10 +42,12 @@ def state_tensors(state: dict, batch: int = 1) -> dict:
 def restore(env, seg) -> dict:
     """Reset ``env`` (unwrapped, one scene) with the episode's seed and restore the first frame of ``seg`` (a
     ``demos.benchmark.BenchmarkSegment``: its ``seed`` and ``state()`` snapshot); returns its observation. The
-    reset rebuilds the scene (``fresh_reset``)."""
+    reset rebuilds the scene (``fresh_reset``). An env made with another distractor set than the snapshot's scene
+    restores it without the snapshot's distractors (parked there: curation never places any)."""
     fresh_reset(env, seg.seed)
-    state = state_tensors(seg.state(), env.num_envs)
-    check_state_shapes(state, env.get_state_dict(), f"the snapshot of segment {seg.id}")
+    current = env.get_state_dict()
+    state = drop_other_distractors(state_tensors(seg.state(), env.num_envs), current.get("actors", {}))
+    check_state_shapes(state, current, f"the snapshot of segment {seg.id}")
     env.set_state_dict(state)
     return env.get_obs()
 

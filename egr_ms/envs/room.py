@@ -1,8 +1,8 @@
 """Scene pieces for the household tasks, all boxes and cylinders (software rendering cost is per draw).
 
 Furniture is kinematic, so tasks can move it per episode on both backends (static bodies cannot move once
-the GPU simulation is initialised). Colours of task objects come from ``TRAIN_PALETTE``; distractors
-(``egr_ms.envs.distractors``) use ``OOD_PALETTE``, whose colours never appear in a training scene.
+the GPU simulation is initialised). Colours of task objects come from ``TRAIN_PALETTE``; the built-in distractor
+set (``egr_ms.envs.distractors``) uses ``OOD_PALETTE``, whose colours never appear in a training scene.
 """
 
 from __future__ import annotations

@@ -29,6 +29,7 @@ from mani_skill.utils import common, sapien_utils
 
 from egr_ms import evidence as ev
 from egr_ms import layout, sensors
+from egr_ms.envs import distractors as ds
 from egr_ms.envs import room
 from egr_ms.envs.base_env import BimanualEnv, as_batch
 from egr_ms.envs.distractors import Distractors, scatter_offsets
@@ -87,6 +88,12 @@ class SegmentedTask(BimanualEnv):
     # rich-contact segments' phi_task references: ((R, D) unit signatures, (H, W, 3) background image)
     tactile_references: tuple[torch.Tensor, torch.Tensor] | None = None
 
+    def __init__(self, *args, distractors: str | ds.DistractorSet = ds.DEFAULT, **kwargs):
+        # the set's actors are built with the scene (``_load_agent``), inside ``BaseEnv.__init__``: resolve it first.
+        # A set object rather than its name reaches worker processes that never registered it (Suite 2)
+        self.distractor_set = ds.get_distractor_set(distractors)
+        super().__init__(*args, **kwargs)
+
     @property
     def _default_human_render_camera_configs(self):
         # every task lives in the same room: look down at it from above the -y wall
@@ -97,7 +104,7 @@ class SegmentedTask(BimanualEnv):
     def _load_agent(self, options: dict):
         super()._load_agent(options)
         # built with every task scene (ManiSkill loads the agent just before the scene); parked until used
-        self.distractors = Distractors(self.scene)
+        self.distractors = Distractors(self.scene, self.distractor_set)
 
     def _after_reconfigure(self, options: dict):
         super()._after_reconfigure(options)
@@ -339,11 +346,13 @@ class SegmentedTask(BimanualEnv):
         return actor.pose.p - self.active_tcp()
 
     # ------------------------------------------------------------------ distractors
-    PLACEMENTS = ("camera", "beside", "surface")
+    PLACEMENTS = ds.PLACEMENTS
 
-    def place_distractors(self, where: str, camera: str | None = None, count: int = 2, seed: int = 0,
-                          env_idx: torch.Tensor | None = None) -> None:
-        """Put ``count`` OOD distractors into the scene (RealDistractor), after a reset or snapshot restore.
+    def place_distractors(self, where: str | None = None, camera: str | None = None, count: int | None = None,
+                          seed: int = 0, env_idx: torch.Tensor | None = None) -> None:
+        """Put the first ``count`` actors of the env's distractor set into the scene (RealDistractor), after a reset
+        or snapshot restore. ``where=None`` places them as the set declares (``distractor_set.placement``: where, and
+        the camera unless one is given); ``count=None`` is the placement's count.
 
         ``where="camera"``: on the surface a camera looks at (from its own position picture, so the objects
         rest in its view whatever it sees: floor, table, shelf), across the middle of its picture.
@@ -355,6 +364,10 @@ class SegmentedTask(BimanualEnv):
         ``where="surface"``: on the support of the current segment's focal object, 10-16 cm from it.
         Call ``get_obs()`` afterwards for the new view.
         """
+        placement = self.distractor_set.placement
+        if where is None:
+            where, camera = placement.where, placement.camera if camera is None else camera
+        count = placement.count if count is None else count
         if where not in self.PLACEMENTS:
             raise ValueError(f"unknown distractor placement {where!r}; choose from {', '.join(self.PLACEMENTS)}")
         if not 1 <= count <= len(self.distractors):
@@ -466,7 +479,7 @@ class SegmentedTask(BimanualEnv):
         return state
 
     def set_state_dict(self, state: dict, env_idx: torch.Tensor | None = None):
-        state = dict(state)
+        state = dict(ds.drop_other_distractors(state, self.scene.state_dict_registry.actors))
         task = state.pop("task", None)
         super().set_state_dict(state, env_idx)
         idx = torch.arange(self.num_envs, device=self.device) if env_idx is None else env_idx.to(self.device)

@@ -4,21 +4,26 @@ Usage:
     python -m egr_ms.eval --ckpt runs/quick/train/vanilla/policy.pt --ckpt egr=runs/quick/train/egr/policy.pt \\
         [--suite 1|2|all] [--regime NAME|all] [--import MODULE] \\
         [--trials 20] [--num-envs 2] [--vector auto|sync|async] [--stride S] [--segments K] [--kinds NAV,MAN,touch] \\
-        [--benchmark DIR] [--train-data DIR] [--operator erase|blur|color|module:function] [--record] \\
-        [--out runs/quick/eval]
+        [--benchmark DIR] [--train-data DIR] [--operator erase|blur|color|module:function] \\
+        [--distractors ood|NAME|module:function] [--record] [--out runs/quick/eval]
     python -m egr_ms.eval --regime NAME   # every runs/quick/train/<method>/policy.pt -> runs/quick/eval
     python -m egr_ms.eval --import mypkg.regimes --regime HeadOnly   # a regime mypkg.regimes registers
+    python -m egr_ms.eval --regime RealDistractor --distractors mypkg.sets:cones   # a distractor set of your own
     python -m egr_ms.eval report --results runs/quick/eval [more folders ...] --out runs/quick/report
 
 ``--regime all`` evaluates each segment under every registered regime that applies to its kind (``eval.regimes``;
 ``--help`` lists them, with the kinds each applies to); ``--import MODULE`` first imports a module that registers
-more. ``--segments K`` keeps K segments of each kind, one per task in turn (a quick run). Records go to
-``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run skips what is there, so an interrupted evaluation resumes.
-Suite 1's constant baseline (``mse_const``) is the mean training chunk per segment type, from ``--train-data``
-(default: the folder each checkpoint was trained on, when it is still there; otherwise ``mse_const`` is null, with
-a warning). ``--record`` writes ``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the
-views the policy saw at each replanning step (corrupted), head | left wrist | right wrist | pad. Unless
-``--no-report``, the run ends with ``OUT/report.md`` / ``report.tex`` over everything in OUT.
+more. ``--distractors`` picks the distractor set RealDistractor places (``envs.distractors``: a registered name,
+listed by ``--help``, or ``module:function`` returning a ``DistractorSet``; default ``ood``, the benchmark's capsule,
+ring and cross); its records store the set's identity in ``distractors``. ``--segments K`` keeps K segments of each
+kind, one per task in turn (a quick run). Records go to ``OUT/suite1.jsonl`` and ``OUT/suite2.jsonl``; a re-run
+skips what is there, so an interrupted evaluation resumes, and refuses to resume into records made with another
+operator, stride or distractor set. Suite 1's constant baseline (``mse_const``) is the mean training chunk per
+segment type, from ``--train-data`` (default: the folder each checkpoint was trained on, when it is still there;
+otherwise ``mse_const`` is null, with a warning). ``--record`` writes
+``OUT/videos/<method>/<segment>__<regime>__tNNN.mp4``: the views the policy saw at each replanning step (corrupted),
+head | left wrist | right wrist | pad. Unless ``--no-report``, the run ends with ``OUT/report.md`` / ``report.tex``
+over everything in OUT.
 A method is named after its training config (vanilla, moddrop, egr, augment, egr_uniform) or by NAME=PATH.
 """
 
@@ -92,8 +97,12 @@ def default_checkpoints(profile: str) -> list[str]:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from egr_ms.envs.distractors import DEFAULT, DISTRACTOR_SETS
+
     regimes = "\n".join(f"  {n} ({', '.join(rg.kinds_of(n))}): {rg.get_regime(n).help}" for n in rg.regime_names())
-    p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__, epilog=f"regimes:\n{regimes}",
+    sets = "\n".join(f"  {n}: {d.help}" for n, d in DISTRACTOR_SETS.items())
+    p = argparse.ArgumentParser(prog="python -m egr_ms.eval", description=__doc__,
+                                epilog=f"regimes:\n{regimes}\n\ndistractor sets (--distractors):\n{sets}",
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ckpt", action="append", default=None, metavar="[NAME=]PATH",
                    help="a checkpoint (policy.pt), or ws://HOST:PORT, a policy served over openpi's websocket "
@@ -102,7 +111,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--profile", default="quick", help="the run folder of the defaults: runs/<profile>/")
     p.add_argument("--suite", choices=["1", "2", "all"], default="all")
     p.add_argument("--regime", default=rg.ALL, help="a regime (listed below) or 'all' (each segment's own regimes)")
-    add_import_argument(p, "a regime (egr_ms.eval.regimes) or a corruption operator")
+    add_import_argument(p, "a regime (egr_ms.eval.regimes), a corruption operator or a distractor set")
     p.add_argument("--trials", type=int, default=20, help="Suite 2 rollouts per (segment, regime) (paper: 20)")
     p.add_argument("--num-envs", type=int, default=2, help="Suite 2 trials in flight")
     p.add_argument("--vector", choices=["auto", "sync", "async"], default="auto",
@@ -118,6 +127,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--operator", default="erase", metavar="NAME|MODULE:FUNCTION",
                    help="corruption: erase (paper Table 3), or blur / color, never seen in training (generalisation "
                         "probe; write it to its own --out), or your own as module:function (corruption.Operator)")
+    placing = ", ".join(n for n in rg.regime_names() if rg.places_distractors(n)) or "none registered"
+    p.add_argument("--distractors", default=DEFAULT, metavar="NAME|MODULE:FUNCTION",
+                   help=f"the distractor set the regimes that place one use ({placing}): a registered set (listed "
+                        f"below; default {DEFAULT}), or your own as module:function returning an "
+                        "envs.distractors.DistractorSet")
     p.add_argument("--record", action="store_true", help="Suite 2: a video of the policy's views per trial")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the policy (1: no oversubscription)")
     p.add_argument("--no-report", action="store_true", help="skip OUT/report.md")
@@ -136,6 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     from egr_ms.corruption import get_operator
     from egr_ms.demos.benchmark import load_benchmark
+    from egr_ms.envs.distractors import get_distractor_set
     from egr_ms.eval.policies import load_policies
     from egr_ms.eval.report import render
     from egr_ms.eval.suite1 import run_suite1
@@ -158,8 +173,9 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         rg.check_regime(args.regime)
         get_operator(args.operator)
+        get_distractor_set(args.distractors)
         cfg2 = Suite2Config(trials=args.trials, stride=args.stride, num_envs=args.num_envs, vector=args.vector,
-                            record=args.record, operator=args.operator)
+                            record=args.record, operator=args.operator, distractors=args.distractors)
         policies = load_policies(args.ckpt)
         segments = first_per_kind(load_benchmark(args.benchmark, kinds=kinds), args.segments)
         pairs = rg.applicable(segments, args.regime)
@@ -175,13 +191,14 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         if args.suite in ("1", "all"):
             summary["suite1_written"] = sum(len(run_suite1(group, pairs, out, progress=not args.quiet,
-                                                           operator=args.operator, const=const))
+                                                           operator=args.operator, const=const,
+                                                           distractors=args.distractors))
                                             for group, const in const_groups)
         if args.suite in ("2", "all"):
             summary["suite2_written"] = len(run_suite2(policies, pairs, cfg2, out, progress=not args.quiet))
         if not args.no_report:
             summary["report"] = str(render([out], out)["md"])
-    except ValueError as e:  # e.g. resuming into records made with another stride
+    except ValueError as e:  # e.g. resuming into records made with another stride or distractor set
         parser.exit(2, f"error: {e}\n")
     for k, v in summary.items():
         print(f"{k}: {v}")

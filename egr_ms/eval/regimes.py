@@ -21,9 +21,11 @@ The built-ins, in registry order (the order of the tables and of a segment's reg
   erasing one useless camera is the milder shift, and the one EGR's invariance term trains for;
 - ``SingleUseful`` (NAV, touch): all but the only useful one (the head for NAV, the pad for touch);
 - ``RealDistractor`` (touch): nothing synthetic; its scene hook places out-of-distribution actors at every
-  trial's reset (``DISTRACTORS``: two objects in the right wrist camera's view beside the board or rod the pad
+  trial's reset (``DISTRACTORS``): those of the env's distractor set, as the set declares (``envs.distractors``;
+  ``python -m egr_ms.eval --distractors NAME|module:function`` picks it, the records' ``distractors`` name it).
+  The built-in set ``ood`` puts two objects in the right wrist camera's view beside the board or rod the pad
   slides on, so that for the touch tasks, where the cameras carry no evidence, they sit in the view the policy
-  could be distracted by and out of the pad's way).
+  could be distracted by and out of the pad's way.
 
 A corrupted sensor is blacked out by the evaluation operator (appendix Table 3, ``corruption.evaluation_erasure``;
 or another, ``corruption.get_operator``) with its own draw per sensor and per frame; its image_mask stays True
@@ -54,7 +56,7 @@ import hashlib
 import re
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 
@@ -289,24 +291,29 @@ def active_wrist(seg) -> list[str]:
 
 @dataclass(frozen=True)
 class DistractorConfig:
-    """RealDistractor's scene hook: ``SegmentedTask.place_distractors``, redrawn for every trial."""
+    """RealDistractor's scene hook: ``SegmentedTask.place_distractors``, redrawn for every trial, with the env's
+    distractor set (chosen when the env is made: ``--distractors``). Each field None is the set's own
+    ``Placement`` (the built-in ``ood``: beside the task objects in the right wrist's view, 2 of its 3 actors,
+    with the reasons in ``envs.distractors``); a value overrides it for every set."""
 
-    # "beside": in a camera's view, off the task objects ("camera": across its picture's middle; "surface": next
-    # to the focal object). Why beside: placed across the right wrist's view, the actors land on the board or rod
-    # and stop the scripted expert's slide in 20 of 20 trials; beside, the expert succeeds in 20 of 20, so what
-    # they change in a policy's outcome is distraction, not blocking (results/diagnosis, touch distractors)
-    where: str = "beside"
-    # the camera whose view receives them: the wrist camera of the touch slides' arm (both slide with the right
-    # pad), the view a slide's policy could be distracted in. The head camera (the benchmark's placement before)
-    # takes them where the wrist sees nothing but the task object (BoardCrack, ``place_distractors``)
-    camera: str = "right_wrist"
-    count: int = 2  # of the 3 distractor actors (capsule, ring, cross)
+    where: str | None = None  # "camera", "beside" or "surface"
+    camera: str | None = None  # the camera whose view receives them
+    count: int | None = None  # how many of the set's actors
+    # the regime places the env's distractor set: its records store the set's identity (``places_distractors``)
+    places_distractors: ClassVar[bool] = True
 
     def __call__(self, env, seed: int) -> None:
         env.place_distractors(self.where, camera=self.camera, count=self.count, seed=seed)
 
 
 DISTRACTORS = DistractorConfig()
+
+
+def places_distractors(regime: str) -> bool:
+    """Whether ``regime``'s scene hook places the env's distractor set (a hook with ``places_distractors = True``,
+    as ``DistractorConfig``): its records store the set's identity, and resuming with another set is refused."""
+    return bool(getattr(get_regime(regime).scene, "places_distractors", False))
+
 
 register_regime(Regime(CLEAN, KINDS, no_sensors, corrupted_input=False, help="nothing corrupted"))
 register_regime(Regime("NoUseless", ("MAN",), useless_of, useless_only=True,
@@ -318,7 +325,7 @@ register_regime(Regime("OneUseless", ("touch",), active_wrist, useless_only=True
 register_regime(Regime("SingleUseful", ("NAV", "touch"), all_but_primary, useless_only=True,
                        help="all but the only useful sensor (NAV: the head, touch: the pad)"))
 register_regime(Regime("RealDistractor", ("touch",), no_sensors, scene=DISTRACTORS,
-                       help="out-of-distribution actors in the right wrist camera's view"))
+                       help="the distractor set's out-of-distribution actors (--distractors), as it places them"))
 
 # the paper's Tables 1 (Suite 1 Ratio %) and 2 (Suite 2 SR %) per (kind, regime) and method, for the study's headline
 # (BEHAVIOR-1K, pi0.5 fine-tuned with LoRA; NAV n = 11, MAN n = 36)

@@ -122,3 +122,20 @@ def check_settings(records: Iterable[dict], ckpt_id: str, settings: dict, path: 
             raise ValueError(f"{path} holds records of this checkpoint made with other settings (file, now): {diff}; "
                              "choose another --out")
         return
+
+
+def check_distractor_set(records: Iterable[dict], set_id: str, path: Path, regimes: Iterable[str],
+                         older: str = "ood") -> None:
+    """Refuse to resume into a file holding records of ``regimes`` (those placing the env's distractor set) made
+    with another set than ``set_id``, whichever checkpoint they are of: a table would compare methods, or pool
+    segments, under two sets. Records of them without a ``distractors`` field predate it, when the built-in
+    ``older`` was the only set."""
+    regimes = set(regimes)
+    for r in records:
+        if r.get("regime") not in regimes:
+            continue
+        made = r.get("distractors", older)
+        if made != set_id:
+            raise ValueError(f"{path} holds {r['regime']} records made with distractor set {made!r}, this run places "
+                             f"{set_id!r}: the tables would mix two sets; resume with --distractors {made}, or "
+                             "choose another --out")

@@ -7,6 +7,8 @@ at segment success or at the horizon budget; the observation it returns is the f
 trial ends, ``info["result"]`` holds its metrics as a JSON string (gymnasium batches strings, not nested dicts).
 ``make_trial_vector`` puts ``n`` of them in a ``SyncVectorEnv`` (one process) or ``AsyncVectorEnv`` (one worker
 process per env, ManiSkill's CPU recipe), with autoreset off: the driver resets exactly the envs whose trial ended.
+Every task env of a ``TrialEnv`` is made with its distractor set (``envs.distractors``; the set itself travels to
+the workers, pickled with their env function, so they need not have registered it).
 
 Metric definitions (recorded per trial):
 - ``success``: ``info["segment"] > seg.index`` (the task's own segment-success criterion) after some control step
@@ -44,6 +46,7 @@ import numpy as np
 import torch
 
 from egr_ms import layout
+from egr_ms.envs.distractors import DEFAULT, DistractorSet
 from egr_ms.envs.room import wrap_angle
 
 DIST_TO = {"NAV": "work_place", "MAN": "focal"}
@@ -126,8 +129,10 @@ class _Trial:
 class TrialEnv(gym.Env):
     """Benchmark trials in one process; see the module docstring for the reset / step protocol."""
 
-    def __init__(self, index: int, stride: int, image_sizes: dict[str, tuple[int, int]], max_envs: int = 3):
+    def __init__(self, index: int, stride: int, image_sizes: dict[str, tuple[int, int]], max_envs: int = 3,
+                 distractors: DistractorSet | str = DEFAULT):
         self.index, self.stride, self.max_envs = index, stride, max_envs
+        self.distractors = distractors  # the task envs' distractor set (envs.distractors.get_distractor_set)
         self.image_sizes = {s: tuple(hw) for s, hw in image_sizes.items()}
         self.observation_space = observation_space(self.image_sizes)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (stride, layout.ACTION_DIM), np.float32)
@@ -145,7 +150,8 @@ class TrialEnv(gym.Env):
 
             if len(self._envs) >= self.max_envs:
                 self._envs.popitem(last=False)[1].close()
-            self._envs[task] = gym.make(task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos")
+            self._envs[task] = gym.make(task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos",
+                                        distractors=self.distractors)
         return self._envs[task].unwrapped
 
     def _observe(self, obs: dict) -> dict:
@@ -201,19 +207,21 @@ class TrialEnv(gym.Env):
         self._envs.clear()
 
 
-def _make_trial_env(index: int, stride: int, image_sizes: dict, max_envs: int) -> TrialEnv:
+def _make_trial_env(index: int, stride: int, image_sizes: dict, max_envs: int,
+                    distractors: DistractorSet | str = DEFAULT) -> TrialEnv:
     torch.set_num_threads(1)  # one simulator per core; torch threads would oversubscribe the CPU
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
-    return TrialEnv(index, stride, image_sizes, max_envs)
+    return TrialEnv(index, stride, image_sizes, max_envs, distractors)
 
 
-def make_trial_vector(n: int, stride: int, image_sizes: dict, vector: str = "auto",
-                      max_envs: int = 3) -> gym.vector.VectorEnv:
+def make_trial_vector(n: int, stride: int, image_sizes: dict, vector: str = "auto", max_envs: int = 3,
+                      distractors: DistractorSet | str = DEFAULT) -> gym.vector.VectorEnv:
     """``n`` TrialEnvs: ``vector="sync"`` in this process, ``"async"`` one worker process each (forkserver, as
-    ``envs.vector.make_vec_env``), ``"auto"`` async for n > 1."""
+    ``envs.vector.make_vec_env``), ``"auto"`` async for n > 1. ``distractors``: their envs' distractor set, best
+    given as the set itself (a worker process knows only the built-in names)."""
     if vector not in ("auto", "sync", "async"):
         raise ValueError(f"unknown vector mode {vector!r}; choose from auto, sync, async")
-    fns = [partial(_make_trial_env, i, stride, dict(image_sizes), max_envs) for i in range(n)]
+    fns = [partial(_make_trial_env, i, stride, dict(image_sizes), max_envs, distractors) for i in range(n)]
     mode = gym.vector.AutoresetMode.DISABLED
     if vector == "sync" or (vector == "auto" and n == 1):
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)

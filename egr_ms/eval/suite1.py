@@ -29,7 +29,10 @@ Observations o_t: the demo's frames, reproduced by replaying ``seg.actions`` fro
 sensors (``regimes.corrupted_sensors``) blacked out (one draw per frame and sensor, generator seeded by (segment,
 regime); another operator with ``operator=``, a name, ``module:function`` or callable, fresh per (segment, regime)
 if it keeps state); for a regime with a scene hook (RealDistractor's distractors) the frames of a second replay,
-the hook run after the restore (seed ``regimes.scene_seed(segment)``).
+the hook run after the restore (seed ``regimes.scene_seed(segment)``). The envs are made with the distractor set
+``distractors`` (``envs.distractors``: a name, ``module:function`` or set; default ``ood``); the records of a regime
+that places it (``regimes.places_distractors``) store its identity in ``distractors``, and a run refuses to resume
+into such records made with another set.
 
 Noise: the flow-matching noise of frame t is drawn from a generator seeded by (segment, t), the same tensor for
 the full and the corrupted pass, every regime and every checkpoint (methods are compared on the same draws; with
@@ -45,6 +48,7 @@ import logging
 from collections.abc import Mapping, Sequence
 from itertools import groupby
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -54,7 +58,10 @@ from egr_ms.corruption import Operator, get_operator, operator_id
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.baselines import ConstKey, const_chunk
 from egr_ms.eval.policies import Policy, float_views, predict_rows
-from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog, check_settings
+from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog, check_distractor_set, check_settings
+
+if TYPE_CHECKING:  # annotations only: importing it imports the simulator
+    from egr_ms.envs.distractors import DistractorSet
 
 log = logging.getLogger(__name__)
 
@@ -159,11 +166,16 @@ def const_mse(const: torch.Tensor | None, gt: torch.Tensor, mask: torch.Tensor, 
 
 def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], out: str | Path,
                progress: bool = True, operator: str | Operator = "erase",
-               const: Mapping[ConstKey, torch.Tensor] | None = None) -> list[dict]:
+               const: Mapping[ConstKey, torch.Tensor] | None = None, distractors: str | DistractorSet = "ood"
+               ) -> list[dict]:
     """Evaluate every missing (policy, segment, regime) record; returns the records written now.
 
     ``operator``: a name, ``module:function`` or callable (``corruption.get_operator``); records store its
     ``corruption.operator_id``, and a run refuses to resume into records of another.
+
+    ``distractors``: the distractor set the envs are made with (``envs.distractors.get_distractor_set``); the
+    records of regimes that place it store its ``distractor_set_id``, and a run refuses to resume into such
+    records of another set.
 
     ``const``: the constant baseline {(task, segment name): (H', A) chunk, H' >= every policy's chunk}
     (``baselines.train_constants`` of the training demos); None leaves ``mse_const`` null (with a warning).
@@ -171,13 +183,18 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     import gymnasium as gym
 
     import egr_ms.envs  # noqa: F401
+    from egr_ms.envs.distractors import distractor_set_id, get_distractor_set
     from egr_ms.progress import progress_bar
 
     op, op_id = get_operator(operator), operator_id(operator)
+    dset, dset_id = get_distractor_set(distractors), distractor_set_id(distractors)
     results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
     for pol in policies:
         check_settings(results.records, pol.ckpt_id, {"operator": op_id}, results.path)
         check_segment_targets(results.records, pol.ckpt_id, results.path)
+    placing = {r for _, r in pairs if rg.places_distractors(r)}
+    if placing:
+        check_distractor_set(results.records, dset_id, results.path, placing)
     written: list[dict] = []
     warned = False
     pairs = sorted(pairs, key=lambda p: (p[0].task, p[0].id))
@@ -197,7 +214,8 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
             if env_task != seg.task:
                 if env is not None:
                     env.close()
-                env = gym.make(seg.task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos")
+                env = gym.make(seg.task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos",
+                               distractors=dset)
                 env_task = seg.task
             clean = replay_frames(env.unwrapped, seg)
             full_views = float_views(clean["images"], layout.SENSORS)
@@ -205,7 +223,7 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                        for r in dict.fromkeys(r for _, r in todo)}
             for pol in dict.fromkeys(p for p, _ in todo):
                 for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], op_id,
-                                     const):
+                                     const, dset_id):
                     results.append(rec)
                     written.append(rec)
                     bar.update(1)
@@ -229,8 +247,10 @@ def _warn_const(const: Mapping[ConstKey, torch.Tensor] | None, pairs: Sequence[t
 
 
 def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str],
-              operator: str = "erase", const: Mapping[ConstKey, torch.Tensor] | None = None) -> list[dict]:
-    """Records of one policy on one segment's regimes; ``operator``: the operator's identity (``operator_id``)."""
+              operator: str = "erase", const: Mapping[ConstKey, torch.Tensor] | None = None,
+              distractors: str = "ood") -> list[dict]:
+    """Records of one policy on one segment's regimes; ``operator``: the operator's identity (``operator_id``),
+    ``distractors``: the distractor set's (``distractor_set_id``), in the records of regimes that place it."""
     cfg = pol.runner.cfg
     n = seg.length
     gt, mask = target_chunks(seg.actions, n, cfg.chunk, end=n)
@@ -255,5 +275,6 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
                         frames=n, chunk=cfg.chunk, dims=list(seg.relevant_dims), scored_steps=int(mask.sum()),
                         mse_full=mse_full, mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
-                        pred_shift=float(shift.mean()), corrupted=rg.corrupted_sensors(seg, regime), operator=operator))
+                        pred_shift=float(shift.mean()), corrupted=rg.corrupted_sensors(seg, regime), operator=operator)
+                   | ({"distractors": distractors} if rg.places_distractors(regime) else {}))
     return out

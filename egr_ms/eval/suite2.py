@@ -20,6 +20,11 @@ regime)``, and the scene hook's seed ``regimes.scene_seed(seed)``.
 A trial's outcome then depends only on these seeds and the checkpoint, not on which trials share its policy calls
 (``policies.MIN_ROWS``) or which worker runs it (the rebuilt scene), so a resumed run reproduces the records of an
 uninterrupted one.
+
+The envs are made with the distractor set ``Suite2Config.distractors`` (``envs.distractors``), sent to the worker
+processes as the set itself, so one registered in the driver's process (``--import``) is built there too; the records
+of a regime that places it (``regimes.places_distractors``) store its identity in ``distractors``, and a run refuses
+to resume into such records made with another set.
 """
 
 from __future__ import annotations
@@ -36,9 +41,10 @@ import torch
 
 from egr_ms import layout
 from egr_ms.corruption import Operator, get_operator, operator_id, start_sequence
+from egr_ms.envs.distractors import DEFAULT, DistractorSet, distractor_set_id, get_distractor_set
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.policies import ENV_IMAGE_SIZES, Policy, float_views, predict_rows
-from egr_ms.eval.results import SUITE2_FILE, SUITE2_KEY, JsonlLog, check_settings
+from egr_ms.eval.results import SUITE2_FILE, SUITE2_KEY, JsonlLog, check_distractor_set, check_settings
 from egr_ms.eval.rollout import TrialSpec, make_trial_vector
 from egr_ms.policy import float_to_uint8
 
@@ -56,9 +62,13 @@ class Suite2Config:
     # evaluation corruption (corruption.get_operator): erase (Table 3), blur or color (the probe), another registered
     # name, a "module:function" reference or a callable; records store its corruption.operator_id
     operator: str | Operator = "erase"
+    # the distractor set the envs are made with (envs.distractors.get_distractor_set): a registered name, a
+    # "module:function" reference or a DistractorSet; the records of regimes placing it store its distractor_set_id
+    distractors: str | DistractorSet = DEFAULT
 
     def __post_init__(self):
         get_operator(self.operator)  # an unknown name or a bad reference fails here, before any env starts
+        get_distractor_set(self.distractors)
         if self.trials < 1 or self.num_envs < 1:
             raise ValueError(f"trials and num_envs must be >= 1, got {self.trials}, {self.num_envs}")
         if self.stride is not None and self.stride < 1:
@@ -139,6 +149,9 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     results = JsonlLog(out / SUITE2_FILE, SUITE2_KEY)
     written: list[dict] = []
     venv, venv_stride = None, None
+    placing = {r for _, r in pairs if rg.places_distractors(r)}
+    if placing:
+        check_distractor_set(results.records, distractor_set_id(cfg.distractors), results.path, placing)
     try:
         for pol in policies:
             stride = stride_for(pol, cfg)
@@ -153,7 +166,7 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                 if venv is not None:
                     venv.close()
                 venv, venv_stride = make_trial_vector(cfg.num_envs, stride, ENV_IMAGE_SIZES, cfg.vector,
-                                                      cfg.max_task_envs), stride
+                                                      cfg.max_task_envs, get_distractor_set(cfg.distractors)), stride
             bar = progress_bar(total=len(todo), desc=f"suite 2 {pol.name}", unit="trial", disable=not progress)
             for rec in run_policy(pol, todo, venv, stride, cfg, out):
                 results.append(rec)
@@ -216,6 +229,8 @@ def _record(pol: Policy, live: _Live, result: dict, stride: int, cfg: Suite2Conf
                stride=stride,
                corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m],
                operator=operator_id(cfg.operator), **result)
+    if rg.places_distractors(live.regime):
+        rec["distractors"] = distractor_set_id(cfg.distractors)
     if cfg.record and live.frames:
         name = f"{seg.id}__{live.regime}__t{live.trial:03d}.mp4"
         rec["video"] = str(write_video(out / "videos" / pol.name / name, live.frames, fps=20.0 / stride)
