@@ -124,28 +124,24 @@ class Profile:
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M
 # parameter policy, a 16-step chunk (half the paper's 32: half the action tokens), batch 32 (paper 288), one
-# loader worker per run so two runs can share the 2 cores. lr 1e-3 for random initial weights: on the quick
-# demos, vanilla at 4,000 steps reached L_flow 0.171 with 1e-3 against 0.207 with 3e-4, and 3/24 clean
-# rollouts against 1/24 (results/README.md, "Choosing the quick profile"). The sizes come from vanilla's learning
-# curves (Clean, every benchmark segment, 2 trials; results/diagnosis, sections 9, 11 and 13), one seed a point:
-# - steps: 5,000 (paper 50k). Success rose with every doubling of the steps (2,500: 34 of 156 trials; 5,000: 59;
-#   10,000: 66), but 10,000 steps of EGR (2.8x vanilla's step) do not fit a 2-hour shard on 2 cores, and touch
-#   fell from 11 to 3 of 20 there;
-# - batch 32: at the same compute, 10,000 steps of batch 16 gave 62 of 156 against 59 (noise), touch 5 against 11;
-# - frames drawn uniformly (balance 0, as the paper and openpi): at 5,000 steps uniform beat balance 1 (each segment
-#   type drawn equally often) 59 to 55 of 156 trials, NAV 15 to 7 of 60 (balance 1 pays only at 2,500 steps);
-# - 20 demos per task (DemoConfig below): 40 gave 55 of 156 against 62 at 10,000 steps of batch 16.
+# loader worker per run so two runs can share the 2 cores. lr 1e-3 for random initial weights: it beat 3e-4 in loss
+# and in rollouts (results/README.md, "Choosing the quick profile"). The other sizes are read off vanilla's learning
+# curves (results/diagnosis/README.md, sections 9, 11 and 13):
+# - steps: 5,000 (paper 50k). Success rises with the steps, but 10,000 steps of EGR do not fit a 2-hour shard on
+#   2 cores (section 16), and touch falls there (section 13);
+# - batch 32: at equal compute, batch 16 did no better (section 13);
+# - frames drawn uniformly (balance 0, as the paper and openpi): it beat balance 1 at 5,000 steps (section 9);
+# - 20 demos per task (DemoConfig below): more did not help (section 13).
 CPU_TRAIN = TrainConfig(steps=5_000, batch_size=32, lr=1e-3, warmup_steps=100, num_workers=1, ckpt_every=250,
                         balance=0.0, policy=PolicyConfig(chunk=16))
 
 
 # Fine-tuning from the base (the paper's protocol): every method starts from the base's weights, tokenizer and
-# normalisers. 1,200 steps at lr 3e-4 (0.3x the base's lr, a 50-step warmup), from the curve of 600 / 1,200 / 2,400
-# fine-tuning steps: MAN approach and touch peak at 1,200, NAV is flat (results/base, the fine-tuning curve)
+# normalisers. 1,200 steps at lr 3e-4 (0.3x the base's lr, a 50-step warmup), chosen from the fine-tuning curve
+# (results/base/README.md, "Vanilla fine-tuned from the base")
 CPU_FINETUNE = replace(CPU_TRAIN, steps=1_200, lr=3e-4, warmup_steps=50)
-# The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps, 58 min
-# on 2 cores (results/base/curve: Clean success of its snapshots at 2,000-8,000 steps; MAN has flattened by 6,000,
-# NAV still rises at 8,000, so the next build, which issue 27's moves of the hashed sources force, takes more)
+# The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps (about an
+# hour on 2 cores; results/base/README.md, "The base's curve of steps": MAN has flattened by then, NAV still rises)
 CPU_PRETRAIN = PretrainConfig(episodes=60, seed=20_000, train=replace(CPU_TRAIN, steps=8_000))
 
 SMOKE_TRAIN = replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0)

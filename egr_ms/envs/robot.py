@@ -43,8 +43,8 @@ REST_ARM = {"yaw": 0.0, "shoulder": -0.2, "elbow": 1.2, "forearm_roll": 0.0, "wr
 BASE_VEL = (0.6, 0.6, 1.2)  # m/s, m/s, rad/s
 # Optional deadband on the base command (a control, off by default): a command whose every normalised component
 # is under EGR_BASE_DEADBAND is zero, as some base drivers do. Why it exists: the flow policies leak small base
-# commands (~0.01, 6 mm/s) into touch slides, whose demos hold the base still; the experts command either 0 or at
-# least 0.146, so a deadband under that changes no demo (results/diagnosis/README.md, section 14, measured it).
+# commands into touch slides, whose demos hold the base still; the experts' base commands are 0 or large, so a
+# small deadband changes no demo (results/diagnosis/README.md, section 14).
 BASE_DEADBAND_ENV = "EGR_BASE_DEADBAND"
 BASE_DEADBAND = env_number(BASE_DEADBAND_ENV, float, 0.0)
 GRIPPER_FRICTION = 2.0  # fingers and tactile pad: rubber-like, so thin objects do not slip out of a grasp

@@ -55,7 +55,7 @@ PAD_DEPTH = 0.012  # from the camera plane (pad back) to the gel's outer surface
 GEL_TRAVEL = 0.002  # how far the gel surface can be pushed in before it meets the pad's rigid backing
 GEL_THICKNESS = 0.003  # the compliant pad's gel slab (collision only: the housing's box is what cameras see)
 # The slab's face edges are rounded: a square edge of a slightly tilted slab dips into BoardCrack's 2 mm slot and
-# catches its far wall (9 of 20 expert slides stopped there 1 cm before the crack, then slipped at up to 0.12 m/s)
+# catches its far wall, stalling the expert's slides (results/touch_pad/README.md, "The gel catching on the crack")
 GEL_EDGE_RADIUS = 0.0015
 GEL_MASS = 0.01  # kg
 GEL_JOINT = "right_tactile_gel_joint"  # the gel slab's sprung slide along the pad normal (no actuator)

@@ -77,10 +77,9 @@ class SegmentedTask(BimanualEnv):
     # frames a demonstration keeps recording after the task succeeds, its expert holding still (labelled as the
     # last segment); a task whose last segment ends in a stop sets it, so that demos show the stop
     SETTLE_STEPS: int = 0
-    # A NAV segment succeeds with the base this near its work place: where the next MAN segment can be done. With
-    # the base put anywhere inside 8 cm and 0.15 rad, the MAN experts succeed in 99% of 120 trials (>= 95% on each
-    # task), 94% on the boundary (results/diagnosis/nav_tolerance.md); was 4 cm and 0.1 rad, which a 64-pixel
-    # policy reached in 8 of 56 Clean trials by distance alone
+    # A NAV segment succeeds with the base this near its work place: where the next MAN segment can still be done
+    # by its expert (results/diagnosis/nav_tolerance.md). It was 4 cm and 0.1 rad, tighter than the task needs
+    # (results/diagnosis/README.md, section 7)
     NAV_POS_TOL: float = 0.08
     NAV_YAW_TOL: float = 0.15
     evidence_config = ev.DEFAULT

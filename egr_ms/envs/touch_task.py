@@ -56,8 +56,8 @@ class SlideToFeatureTask(SegmentedTask):
     SUCCESS_TOL = 0.006  # pad centre to the feature along the slide axis (m)
     STILL_SPEED = 0.01  # gel speed (m/s) below which the pad counts as stopped
     # The slide succeeds on its first still step, so a demo without settle frames shows its stop in 1-2 frames of
-    # ~110, and the pad already feels the feature in the 5 sliding frames before them: policies learnt to slide
-    # on (touch: 2 of 20 Clean trials, results/diagnosis). 10 frames (0.5 s) of the expert holding on the feature
+    # ~110, and the pad already feels the feature in the sliding frames before them: policies learnt to slide
+    # on (results/diagnosis/README.md, section 7). 10 frames (0.5 s) of the expert holding on the feature
     SETTLE_STEPS = 10
 
     def __init__(self, *args, **kwargs):

@@ -27,8 +27,8 @@ RELEASE_STEPS = 10  # control steps a gripper gets to open before the arm moves 
 
 
 # The experts park more precisely than a NAV segment's success asks (SegmentedTask.NAV_POS_TOL, 8 cm): they drive
-# on into the next segment until this near, so its arm work starts where it was designed to (parking at 8 cm short
-# of the table, TidyBlock's expert failed 7 of 30 picks)
+# on into the next segment until this near, so its arm work starts where it was designed to (parked 8 cm short of
+# the table, TidyBlock's picks fail: results/diagnosis/README.md, section 7)
 PARK_POS_TOL = 0.04  # m
 PARK_YAW_TOL = 0.1  # rad
 
