@@ -5,7 +5,7 @@ A collection folder holds one sub-folder per task; each kept episode is a pair `
 as a trajectory file with one episode, ``episode_id`` = the seed). One episode per file is what makes collection
 crash-safe: each pair is written to temporaries and renamed into place (the ``.json`` last), so a finished episode
 is exactly a pair whose ``.json`` exists, and a killed run leaves nothing half-written. Schema version
-``SCHEMA_VERSION``; the README's "Demonstration files" section documents every field.
+``SCHEMA_VERSION``; every field is below.
 
 HDF5 group ``traj_<seed>`` (T = control steps, frames 0..T are the observations before each action and after
 the last one):
@@ -39,7 +39,7 @@ import numpy as np
 
 SCHEMA = "egr-ms-trajectory"
 SCHEMA_VERSION = 1
-IMAGE_KEYS = ("rgb", "segmentation")  # obs/sensor_data fields kept (camera parameters are not: see the README)
+IMAGE_KEYS = ("rgb", "segmentation")  # obs/sensor_data fields kept (camera parameters are not)
 
 
 def label_key(group: h5py.Group) -> str:
