@@ -11,8 +11,8 @@ from egr_ms.choices import choice_error
 # The env's own options beyond ManiSkill's (``gym.make(task, base_deadband=0.05)``), with their defaults: controls
 # for diagnosis runs, recorded wherever an env's make arguments are (the demos' ``env_kwargs``, checkpoints, records).
 # base_deadband: a base command whose every normalised component is under it is zero, as some base drivers do (the
-#   flow policies leak small base commands into touch slides; the experts command 0 or >= 0.146, so a deadband under
-#   that changes no demo: results/diagnosis/README.md, section 14);
+#   flow policies leak small base commands into touch slides; the experts' base commands are 0 or large, so a small
+#   deadband changes no demo: results/diagnosis/README.md, section 14);
 # plain_tables: plain table tops instead of the patterned ones (the texture control, scripts/texture_control.sh).
 ENV_OPTIONS = {"base_deadband": 0.0, "plain_tables": False}
 
