@@ -35,6 +35,7 @@ import sys
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
+from egr_ms.env_options import add_env_option_argument, parse_env_options
 from egr_ms.eval import regimes as rg
 from egr_ms.plugins import add_import_argument, import_plugins
 from egr_ms.train.checkpoint import CheckpointError
@@ -132,6 +133,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"the distractor set the regimes that place one use ({placing}): a registered set (listed "
                         f"below; default {DEFAULT}), or your own as module:function returning an "
                         "envs.distractors.DistractorSet")
+    add_env_option_argument(p)
     p.add_argument("--record", action="store_true", help="Suite 2: a video of the policy's views per trial")
     p.add_argument("--threads", type=int, default=1, help="torch threads for the policy (1: no oversubscription)")
     p.add_argument("--no-report", action="store_true", help="skip OUT/report.md")
@@ -174,8 +176,10 @@ def main(argv: list[str] | None = None) -> dict:
         rg.check_regime(args.regime)
         get_operator(args.operator)
         get_distractor_set(args.distractors)
+        env_options = parse_env_options(args.env_option)
         cfg2 = Suite2Config(trials=args.trials, stride=args.stride, num_envs=args.num_envs, vector=args.vector,
-                            record=args.record, operator=args.operator, distractors=args.distractors)
+                            record=args.record, operator=args.operator, distractors=args.distractors,
+                            env_options=env_options)
         policies = load_policies(args.ckpt)
         segments = first_per_kind(load_benchmark(args.benchmark, kinds=kinds), args.segments)
         pairs = rg.applicable(segments, args.regime)
@@ -192,7 +196,8 @@ def main(argv: list[str] | None = None) -> dict:
         if args.suite in ("1", "all"):
             summary["suite1_written"] = sum(len(run_suite1(group, pairs, out, progress=not args.quiet,
                                                            operator=args.operator, const=const,
-                                                           distractors=args.distractors))
+                                                           distractors=args.distractors,
+                                                           env_options=env_options))
                                             for group, const in const_groups)
         if args.suite in ("2", "all"):
             summary["suite2_written"] = len(run_suite2(policies, pairs, cfg2, out, progress=not args.quiet))

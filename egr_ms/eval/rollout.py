@@ -130,9 +130,10 @@ class TrialEnv(gym.Env):
     """Benchmark trials in one process; see the module docstring for the reset / step protocol."""
 
     def __init__(self, index: int, stride: int, image_sizes: dict[str, tuple[int, int]], max_envs: int = 3,
-                 distractors: DistractorSet | str = DEFAULT):
+                 distractors: DistractorSet | str = DEFAULT, env_options: dict | None = None):
         self.index, self.stride, self.max_envs = index, stride, max_envs
         self.distractors = distractors  # the task envs' distractor set (envs.distractors.get_distractor_set)
+        self.env_options = dict(env_options or {})  # and their options (egr_ms.env_options)
         self.image_sizes = {s: tuple(hw) for s, hw in image_sizes.items()}
         self.observation_space = observation_space(self.image_sizes)
         self.action_space = gym.spaces.Box(-1.0, 1.0, (stride, layout.ACTION_DIM), np.float32)
@@ -151,7 +152,7 @@ class TrialEnv(gym.Env):
             if len(self._envs) >= self.max_envs:
                 self._envs.popitem(last=False)[1].close()
             self._envs[task] = gym.make(task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos",
-                                        distractors=self.distractors)
+                                        distractors=self.distractors, **self.env_options)
         return self._envs[task].unwrapped
 
     def _observe(self, obs: dict) -> dict:
@@ -208,20 +209,22 @@ class TrialEnv(gym.Env):
 
 
 def _make_trial_env(index: int, stride: int, image_sizes: dict, max_envs: int,
-                    distractors: DistractorSet | str = DEFAULT) -> TrialEnv:
+                    distractors: DistractorSet | str = DEFAULT, env_options: dict | None = None) -> TrialEnv:
     torch.set_num_threads(1)  # one simulator per core; torch threads would oversubscribe the CPU
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
-    return TrialEnv(index, stride, image_sizes, max_envs, distractors)
+    return TrialEnv(index, stride, image_sizes, max_envs, distractors, env_options)
 
 
 def make_trial_vector(n: int, stride: int, image_sizes: dict, vector: str = "auto", max_envs: int = 3,
-                      distractors: DistractorSet | str = DEFAULT) -> gym.vector.VectorEnv:
+                      distractors: DistractorSet | str = DEFAULT, env_options: dict | None = None
+                      ) -> gym.vector.VectorEnv:
     """``n`` TrialEnvs: ``vector="sync"`` in this process, ``"async"`` one worker process each (forkserver, as
     ``envs.vector.make_vec_env``), ``"auto"`` async for n > 1. ``distractors``: their envs' distractor set, best
     given as the set itself (a worker process knows only the built-in names)."""
     if vector not in ("auto", "sync", "async"):
         raise ValueError(f"unknown vector mode {vector!r}; choose from auto, sync, async")
-    fns = [partial(_make_trial_env, i, stride, dict(image_sizes), max_envs, distractors) for i in range(n)]
+    fns = [partial(_make_trial_env, i, stride, dict(image_sizes), max_envs, distractors, env_options)
+           for i in range(n)]
     mode = gym.vector.AutoresetMode.DISABLED
     if vector == "sync" or (vector == "auto" and n == 1):
         return gym.vector.SyncVectorEnv(fns, autoreset_mode=mode)

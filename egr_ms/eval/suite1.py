@@ -55,6 +55,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.corruption import Operator, get_operator, operator_id
+from egr_ms.env_options import check_env_options
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.baselines import ConstKey, const_chunk
 from egr_ms.eval.policies import Policy, float_views, predict_rows
@@ -166,8 +167,8 @@ def const_mse(const: torch.Tensor | None, gt: torch.Tensor, mask: torch.Tensor, 
 
 def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], out: str | Path,
                progress: bool = True, operator: str | Operator = "erase",
-               const: Mapping[ConstKey, torch.Tensor] | None = None, distractors: str | DistractorSet = "ood"
-               ) -> list[dict]:
+               const: Mapping[ConstKey, torch.Tensor] | None = None, distractors: str | DistractorSet = "ood",
+               env_options: Mapping | None = None) -> list[dict]:
     """Evaluate every missing (policy, segment, regime) record; returns the records written now.
 
     ``operator``: a name, ``module:function`` or callable (``corruption.get_operator``); records store its
@@ -176,6 +177,9 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     ``distractors``: the distractor set the envs are made with (``envs.distractors.get_distractor_set``); the
     records of regimes that place it store its ``distractor_set_id``, and a run refuses to resume into such
     records of another set.
+
+    ``env_options``: the envs' options (``egr_ms.env_options``; default none changed): every record stores them,
+    and a run refuses to resume into records of this checkpoint made with others.
 
     ``const``: the constant baseline {(task, segment name): (H', A) chunk, H' >= every policy's chunk}
     (``baselines.train_constants`` of the training demos); None leaves ``mse_const`` null (with a warning).
@@ -188,9 +192,10 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
 
     op, op_id = get_operator(operator), operator_id(operator)
     dset, dset_id = get_distractor_set(distractors), distractor_set_id(distractors)
+    opts = check_env_options(dict(env_options or {}))
     results = JsonlLog(Path(out) / SUITE1_FILE, SUITE1_KEY)
     for pol in policies:
-        check_settings(results.records, pol.ckpt_id, {"operator": op_id}, results.path)
+        check_settings(results.records, pol.ckpt_id, {"operator": op_id, "env_options": opts}, results.path)
         check_segment_targets(results.records, pol.ckpt_id, results.path)
     placing = {r for _, r in pairs if rg.places_distractors(r)}
     if placing:
@@ -215,7 +220,7 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                 if env is not None:
                     env.close()
                 env = gym.make(seg.task, obs_mode="rgb+segmentation", control_mode="pd_ee_delta_pos",
-                               distractors=dset)
+                               distractors=dset, **opts)
                 env_task = seg.task
             clean = replay_frames(env.unwrapped, seg)
             full_views = float_views(clean["images"], layout.SENSORS)
@@ -223,7 +228,7 @@ def run_suite1(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                        for r in dict.fromkeys(r for _, r in todo)}
             for pol in dict.fromkeys(p for p, _ in todo):
                 for rec in _evaluate(pol, seg, clean, full_views, corrupt, [r for p, r in todo if p is pol], op_id,
-                                     const, dset_id):
+                                     const, dset_id, opts):
                     results.append(rec)
                     written.append(rec)
                     bar.update(1)
@@ -248,9 +253,10 @@ def _warn_const(const: Mapping[ConstKey, torch.Tensor] | None, pairs: Sequence[t
 
 def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, regimes: list[str],
               operator: str = "erase", const: Mapping[ConstKey, torch.Tensor] | None = None,
-              distractors: str = "ood") -> list[dict]:
+              distractors: str = "ood", env_options: dict | None = None) -> list[dict]:
     """Records of one policy on one segment's regimes; ``operator``: the operator's identity (``operator_id``),
-    ``distractors``: the distractor set's (``distractor_set_id``), in the records of regimes that place it."""
+    ``distractors``: the distractor set's (``distractor_set_id``), in the records of regimes that place it;
+    ``env_options``: the envs' options."""
     cfg = pol.runner.cfg
     n = seg.length
     gt, mask = target_chunks(seg.actions, n, cfg.chunk, end=n)
@@ -275,6 +281,7 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
                         frames=n, chunk=cfg.chunk, dims=list(seg.relevant_dims), scored_steps=int(mask.sum()),
                         mse_full=mse_full, mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
-                        pred_shift=float(shift.mean()), corrupted=rg.corrupted_sensors(seg, regime), operator=operator)
+                        pred_shift=float(shift.mean()), corrupted=rg.corrupted_sensors(seg, regime), operator=operator,
+                        env_options=check_env_options(dict(env_options or {})))
                    | ({"distractors": distractors} if rg.places_distractors(regime) else {}))
     return out

@@ -32,7 +32,7 @@ from __future__ import annotations
 import json
 import logging
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -41,6 +41,7 @@ import torch
 
 from egr_ms import layout
 from egr_ms.corruption import Operator, get_operator, operator_id, start_sequence
+from egr_ms.env_options import check_env_options
 from egr_ms.envs.distractors import DEFAULT, DistractorSet, distractor_set_id, get_distractor_set
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.policies import ENV_IMAGE_SIZES, Policy, float_views, predict_rows
@@ -65,10 +66,13 @@ class Suite2Config:
     # the distractor set the envs are made with (envs.distractors.get_distractor_set): a registered name, a
     # "module:function" reference or a DistractorSet; the records of regimes placing it store its distractor_set_id
     distractors: str | DistractorSet = DEFAULT
+    # the envs' options (egr_ms.env_options: base_deadband, plain_tables), stored in every record; None: the defaults
+    env_options: Mapping | None = None
 
     def __post_init__(self):
         get_operator(self.operator)  # an unknown name or a bad reference fails here, before any env starts
         get_distractor_set(self.distractors)
+        object.__setattr__(self, "env_options", check_env_options(dict(self.env_options or {})))
         if self.trials < 1 or self.num_envs < 1:
             raise ValueError(f"trials and num_envs must be >= 1, got {self.trials}, {self.num_envs}")
         if self.stride is not None and self.stride < 1:
@@ -155,8 +159,8 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
     try:
         for pol in policies:
             stride = stride_for(pol, cfg)
-            check_settings(results.records, pol.ckpt_id, {"stride": stride, "operator": operator_id(cfg.operator)},
-                           results.path)
+            check_settings(results.records, pol.ckpt_id, {"stride": stride, "operator": operator_id(cfg.operator),
+                                                          "env_options": cfg.env_options}, results.path)
             todo = [(s, r, k) for s, r in pairs for k in range(cfg.trials)
                     if not results.done((pol.ckpt_id, s.id, r, k))]
             todo.sort(key=lambda x: (x[0].task, x[0].id, x[1], x[2]))  # trials of a task together: envs are reused
@@ -166,7 +170,8 @@ def run_suite2(policies: Sequence[Policy], pairs: Sequence[tuple[object, str]], 
                 if venv is not None:
                     venv.close()
                 venv, venv_stride = make_trial_vector(cfg.num_envs, stride, ENV_IMAGE_SIZES, cfg.vector,
-                                                      cfg.max_task_envs, get_distractor_set(cfg.distractors)), stride
+                                                      cfg.max_task_envs, get_distractor_set(cfg.distractors),
+                                                      cfg.env_options), stride
             bar = progress_bar(total=len(todo), desc=f"suite 2 {pol.name}", unit="trial", disable=not progress)
             for rec in run_policy(pol, todo, venv, stride, cfg, out):
                 results.append(rec)
@@ -228,7 +233,7 @@ def _record(pol: Policy, live: _Live, result: dict, stride: int, cfg: Suite2Conf
                kind=seg.kind, phase=seg.phase, skill=seg.skill, regime=live.regime, trial=live.trial, seed=live.seed,
                stride=stride,
                corrupted=[s for s, m in zip(layout.SENSORS, live.mask.tolist(), strict=True) if m],
-               operator=operator_id(cfg.operator), **result)
+               operator=operator_id(cfg.operator), env_options=cfg.env_options, **result)
     if rg.places_distractors(live.regime):
         rec["distractors"] = distractor_set_id(cfg.distractors)
     if cfg.record and live.frames:
