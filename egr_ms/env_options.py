@@ -13,7 +13,8 @@ from egr_ms.choices import choice_error
 # base_deadband: a base command whose every normalised component is under it is zero, as some base drivers do (the
 #   flow policies leak small base commands into touch slides; the experts' base commands are 0 or large, so a small
 #   deadband changes no demo: results/diagnosis/README.md, section 14);
-# plain_tables: plain table tops instead of the patterned ones (the texture control, scripts/texture_control.sh).
+# plain_tables: plain table tops instead of the patterned ones (the texture control,
+#   scripts/diagnosis/texture_control.sh).
 ENV_OPTIONS = {"base_deadband": 0.0, "plain_tables": False}
 
 

@@ -1,8 +1,9 @@
 """Named slices of the robot's action and proprio-state vectors. No simulator import.
 
-Action layout of the default control mode ``pd_ee_delta_pos`` (DESIGN.md): base (x, y, yaw velocity in the
-base frame), torso lift, left arm EE delta position, left gripper, right arm EE delta position, right gripper.
-The rest of the package (experts, policy, Suite 1's relevant dims) uses these names, never bare indices.
+Action layout of the default control mode ``pd_ee_delta_pos`` (``envs.robot``'s controllers, in this order):
+base (x, y, yaw velocity in the base frame), torso lift, left arm EE delta position, left gripper, right arm EE
+delta position, right gripper. The rest of the package (experts, policy, Suite 1's relevant dims) uses these
+names, never bare indices.
 
 >>> ACTION_DIM, BASE, RIGHT_GRIPPER
 (12, slice(0, 3, None), slice(11, 12, None))

@@ -58,7 +58,7 @@ from pathlib import Path
 
 from egr_ms.choices import check_choice
 from egr_ms.fileio import file_lock, write_json
-from egr_ms.methods import step_cost
+from egr_ms.policy.methods import step_cost
 from egr_ms.profiles import STUDY_METHODS, Profile, get_profile
 from egr_ms.publish import PROGRESS_FILE, RUN_FOLDERS, PublishConflict, publish
 
@@ -367,9 +367,9 @@ def stage_report(out: Path, profile: Profile, published: Path | None = None) -> 
     """This shard's report and verdicts; with several shards' runs (in the run folder, and with ``published``
     also those already published there by other machines) ``report/all_seeds`` over all of them. A run found in
     both places must hold the same records (``eval.report.load_records`` refuses otherwise)."""
-    from egr_ms.eval.report import render
-    from egr_ms.eval.study import write_study
-    from egr_ms.eval.tables import training_curves
+    from egr_ms.analysis.report import render
+    from egr_ms.analysis.study import write_study
+    from egr_ms.analysis.tables import training_curves
 
     # every run of this seed in the folder, whichever --methods call made it (the ablations' shard at seed 0)
     runs = profile.shard_runs([d.name for d in (out / "eval").glob("*")] + list(profile.runs))

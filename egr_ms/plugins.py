@@ -1,7 +1,7 @@
 """``module:attribute`` references: how a registry entry or a CLI flag names code that lives outside the package.
 
 ``python -m egr_ms.eval --operator mypkg.ops:salt_pepper`` imports ``mypkg.ops`` and takes its ``salt_pepper``;
-the method registry (``egr_ms.methods``) names its built-in losses the same way, so that it imports no torch.
+the method registry (``egr_ms.policy.methods``) names its built-in losses the same way, so that it imports no torch.
 Every failure is a ``ValueError`` that says which part of the reference is wrong. ``--import MODULE``
 (``import_plugins``) imports a module that registers things (a method, a regime, an operator) before a command
 line's parser is built from the registries.

@@ -11,8 +11,8 @@ from dataclasses import dataclass, field, replace
 
 from egr_ms.choices import check_choice
 from egr_ms.demos.noise import ActionNoise
-from egr_ms.methods import PAPER_METHODS, study_flags
-from egr_ms.policy import PolicyConfig
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.methods import PAPER_METHODS, study_flags
 from egr_ms.train.trainer import TrainConfig
 
 

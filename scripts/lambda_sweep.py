@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 
-from egr_ms.eval import tables
+from egr_ms.analysis import tables
+from egr_ms.analysis.report import in_group
 from egr_ms.eval.regimes import CLEAN
-from egr_ms.eval.report import in_group
 from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
-from egr_ms.objective import EGRConfig
+from egr_ms.policy.objective import EGRConfig
 
 PY = sys.executable
 GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")

@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from egr_ms.eval import stats, tables
+from egr_ms.analysis import stats, tables
+from egr_ms.analysis.report import in_group
 from egr_ms.eval.regimes import CLEAN
-from egr_ms.eval.report import in_group
 from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
 
 GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")

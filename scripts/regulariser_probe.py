@@ -22,11 +22,12 @@ from pathlib import Path
 
 import torch
 
+from egr_ms.analysis import tables
 from egr_ms.demos.dataset import DemoDataset
-from egr_ms.eval import tables
-from egr_ms.normalize import QuantileNormalizer
-from egr_ms.objective import EGRConfig, egr_loss, method_loss
-from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.model import FlowPolicy, WordTokenizer
+from egr_ms.policy.normalize import QuantileNormalizer
+from egr_ms.policy.objective import EGRConfig, egr_loss, method_loss
 from egr_ms.train.checkpoint import load_checkpoint
 from egr_ms.train.trainer import Collate
 

@@ -10,7 +10,7 @@ import torch
 from egr_ms import pipeline
 from egr_ms.demos.collect import collect
 from egr_ms.envs import TASK_IDS
-from egr_ms.policy import PolicyConfig
+from egr_ms.policy.config import PolicyConfig
 from egr_ms.profiles import PROFILES, PretrainConfig
 from egr_ms.train import base, trainer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint

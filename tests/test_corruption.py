@@ -5,7 +5,7 @@ import math
 import pytest
 import torch
 
-from egr_ms.corruption import (
+from egr_ms.policy.corruption import (
     EVAL_SPEC,
     TRAIN_SPEC,
     RectangleSpec,

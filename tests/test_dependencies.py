@@ -19,13 +19,12 @@ import egr_ms
 ROOT = Path(egr_ms.__file__).parent
 SIMULATOR = ("mani_skill", "sapien")
 SIM_FREE = (  # modules, or packages with everything under them
-    "egr_ms.choices", "egr_ms.corruption", "egr_ms.evidence", "egr_ms.fileio", "egr_ms.layout", "egr_ms.normalize",
-    "egr_ms.objective", "egr_ms.policy", "egr_ms.policy_runner", "egr_ms.profiles", "egr_ms.sensors",
-    "egr_ms.train", "egr_ms.demos.trajectory", "egr_ms.demos.dataset", "egr_ms.demos.benchmark",
-    "egr_ms.eval.baselines", "egr_ms.eval.results", "egr_ms.eval.stats", "egr_ms.eval.tables",
+    "egr_ms.choices", "egr_ms.env_options", "egr_ms.evidence", "egr_ms.fileio", "egr_ms.layout", "egr_ms.policy",
+    "egr_ms.profiles", "egr_ms.sensors", "egr_ms.train", "egr_ms.demos.trajectory", "egr_ms.demos.dataset",
+    "egr_ms.demos.benchmark", "egr_ms.eval.baselines", "egr_ms.eval.results", "egr_ms.analysis",
     "egr_ms.export", "egr_ms.wire",  # the LeRobot export reads demos only; the wire format is msgpack
 )
-ENV_SIDE_MAY_NOT_IMPORT = ("egr_ms.policy", "egr_ms.train", "egr_ms.eval")
+ENV_SIDE_MAY_NOT_IMPORT = ("egr_ms.policy", "egr_ms.train", "egr_ms.eval", "egr_ms.analysis")
 
 
 def module_name(path: Path) -> str:
@@ -81,7 +80,7 @@ def loaded_by(mod: str) -> set[str]:
 
 def test_the_rules_see_every_module_and_its_lazy_imports():
     # the checks below mean something only if the scan finds the package and the imports inside functions
-    assert {"egr_ms.policy", "egr_ms.train.trainer", "egr_ms.envs.robot", "egr_ms.demos.dataset"} <= set(MODULES)
+    assert {"egr_ms.policy.model", "egr_ms.train.trainer", "egr_ms.envs.robot", "egr_ms.demos.dataset"} <= set(MODULES)
     assert "egr_ms.demos.dataset" in edges("egr_ms.train.trainer")  # a function-level import
     assert any(m.startswith("mani_skill") for m, _, _ in imports("egr_ms.envs.robot"))
 
@@ -115,7 +114,7 @@ def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
 
 def test_find_cycle_finds_a_planted_cycle():
     graph = {m: edges(m) for m in MODULES}
-    graph["egr_ms.layout"] = graph["egr_ms.layout"] | {"egr_ms.policy"}  # policy imports layout
+    graph["egr_ms.layout"] = graph["egr_ms.layout"] | {"egr_ms.policy.model"}  # the model imports layout
     assert find_cycle(graph) is not None
 
 

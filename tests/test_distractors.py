@@ -20,7 +20,7 @@ from egr_ms.envs import fresh_reset, restore, room
 from egr_ms.eval import cli, regimes, suite2
 from egr_ms.eval.policies import load_policies, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
-from egr_ms.policy import PolicyConfig
+from egr_ms.policy.config import PolicyConfig
 
 TASK = "EGR-RodCode-v0"
 SEGMENT = "EGR-RodCode-v0_s100004_k1"  # a slide along the rod: the right wrist sees the table beside it

@@ -12,13 +12,14 @@ import torch
 from conftest import PRESS  # the press_bench fixture's segments
 
 from egr_ms import layout
+from egr_ms.analysis import report, stats, tables
 from egr_ms.demos.benchmark import load_benchmark
 from egr_ms.demos.dataset import STATE_DIM
-from egr_ms.eval import cli, regimes, report, stats, tables
+from egr_ms.eval import cli, regimes
 from egr_ms.eval.policies import float_views, predict_rows, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
-from egr_ms.policy import PolicyConfig
-from egr_ms.policy_runner import PolicyRunner
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.runner import PolicyRunner
 
 TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
 SEGMENTS = load_benchmark()
@@ -354,7 +355,7 @@ def test_report_renders_the_expected_tables(tmp_path):
 def test_entanglement_counts_a_significant_suite2_success_drop(tmp_path):
     """6 MAN segments: NoUseless takes vanilla from 3 to 1 success of 4 everywhere (p = 2^-6), UsefulOnly changes
     nothing (p = 1): entanglement shows in one cell of two."""
-    from egr_ms.eval.study import study_markdown
+    from egr_ms.analysis.study import study_markdown
 
     wins = {"Clean": 3, "NoUseless": 1, "UsefulOnly": 3}
     recs = [dict(suite=2, ckpt_id="id_v", ckpt="v.pt", method="vanilla", segment=f"man{i}", kind="MAN", regime=reg,
@@ -369,7 +370,7 @@ def test_entanglement_counts_a_significant_suite2_success_drop(tmp_path):
 
 
 def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path):
-    from egr_ms.eval.study import study_markdown
+    from egr_ms.analysis.study import study_markdown
 
     _fixtures(tmp_path)
     md = study_markdown([tmp_path / "vanilla", tmp_path / "egr"], inference_ratio=1.02)
@@ -388,7 +389,7 @@ def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path
 
 
 def test_study_claim_2_gives_each_test_its_mde_and_over_seeds_its_bootstrap_interval(tmp_path):
-    from egr_ms.eval.study import study_markdown
+    from egr_ms.analysis.study import study_markdown
 
     wins = {"vanilla": [0, 1, 0, 1, 0, 0], "egr": [2, 2, 1, 2, 2, 1]}  # successes of 2 trials per segment and seed
     for m, won in wins.items():
@@ -409,7 +410,7 @@ def test_study_claim_5_checks_egrs_suite1_ratio_in_every_seed_and_over_segments(
     """Two seeds, 6 MAN NoUseless segments: EGR's Delta is below vanilla's on every segment of both seeds (lower
     Ratio in both, p = 1/64 over seed-averaged segments); against ModDrop it is lower in seed 0 only. So the claim
     holds in 1 of 2 comparisons."""
-    from egr_ms.eval.study import study_markdown
+    from egr_ms.analysis.study import study_markdown
 
     full = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06]
     extra = {"vanilla": ([0.02] * 6, [0.01] * 6), "egr": ([0.001] * 6, [0.002] * 6),  # seed 0, seed 1 Delta
@@ -509,7 +510,7 @@ def test_report_tests_nav_final_distance_where_the_records_have_it(tmp_path):
 def test_suite1_over_seeds_averages_each_segment_over_its_seeds(tmp_path):
     """Two shards' Suite 1 records of one method: each segment's MSEs are the mean over the seeds, in the study's
     Ratio and in the report's table (not the first seed's record)."""
-    from egr_ms.eval.study import _suite1_ratio
+    from egr_ms.analysis.study import _suite1_ratio
 
     full = {0: [0.10, 0.20, 0.30], 1: [0.30, 0.40, 0.10]}
     corrupt = {0: [0.20, 0.20, 0.30], 1: [0.60, 0.80, 0.20]}
@@ -527,7 +528,7 @@ def test_suite1_over_seeds_averages_each_segment_over_its_seeds(tmp_path):
 def test_the_base_is_a_row_of_its_own_and_changes_no_claim(tmp_path):
     """The base evaluated as run and method "base" (the pipeline's eval/base): a column of the headline tables and
     a row of the report, while the claims still compare EGR with vanilla."""
-    from egr_ms.eval.study import study_markdown
+    from egr_ms.analysis.study import study_markdown
 
     _fixtures(tmp_path)
     (tmp_path / "base").mkdir()

@@ -5,9 +5,20 @@ import math
 import pytest
 import torch
 
-from egr_ms.corruption import training_erasure
-from egr_ms.methods import trainable_names, training_loss
-from egr_ms.objective import (
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.corruption import training_erasure
+from egr_ms.policy.methods import trainable_names, training_loss
+from egr_ms.policy.model import (
+    FlowPolicy,
+    RMSNorm,
+    flow_target,
+    images_to_float,
+    interpolate,
+    masked_mse,
+    randn,
+    sample_time,
+)
+from egr_ms.policy.objective import (
     AugmentConfig,
     EGRConfig,
     ModDropConfig,
@@ -18,17 +29,6 @@ from egr_ms.objective import (
     regulariser_weights,
     sample_sensor,
     sample_sensor_subset,
-)
-from egr_ms.policy import (
-    FlowPolicy,
-    PolicyConfig,
-    RMSNorm,
-    flow_target,
-    images_to_float,
-    interpolate,
-    masked_mse,
-    randn,
-    sample_time,
 )
 
 CFG = PolicyConfig(sensors=("head", "left_wrist", "tactile"), image_sizes=((16, 16), (16, 16), (8, 8)), patch=8,
@@ -285,7 +285,7 @@ def test_the_training_operator_is_a_config_field():
     the regularisers (not L_flow), and an unknown name is refused by name."""
     pol, batch = policy(), egr_batch()
     _, paper = training_loss(pol, batch, "egr", EGRConfig(), torch.Generator().manual_seed(0))
-    _, same = training_loss(pol, batch, "egr", EGRConfig(operator="egr_ms.corruption:training_erasure"),
+    _, same = training_loss(pol, batch, "egr", EGRConfig(operator="egr_ms.policy.corruption:training_erasure"),
                             torch.Generator().manual_seed(0))
     _, black = training_loss(pol, batch, "egr", EGRConfig(operator="erase"), torch.Generator().manual_seed(0))
     assert same["L_inv"] == paper["L_inv"] and black["L_flow"] == paper["L_flow"]

@@ -10,14 +10,16 @@ import pytest
 import torch
 from conftest import PRESS  # the press_bench fixture's segments
 
-from egr_ms import corruption, layout, methods
+from egr_ms import layout
 from egr_ms.demos.benchmark import load_benchmark
 from egr_ms.eval import cli, regimes, suite1, suite2
 from egr_ms.eval.policies import load_policies, method_name, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
-from egr_ms.objective import MethodLoss, flow_pass
-from egr_ms.policy import PolicyConfig, flow_target
-from egr_ms.policy_runner import PolicyRunner
+from egr_ms.policy import corruption, methods
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.model import flow_target
+from egr_ms.policy.objective import MethodLoss, flow_pass
+from egr_ms.policy.runner import PolicyRunner
 from egr_ms.train.base import weights_id
 from egr_ms.train.checkpoint import load_checkpoint
 
@@ -109,10 +111,10 @@ def test_operator_references_resolve_or_say_what_is_wrong():
     assert corruption.get_operator(f"{__name__}:salt_pepper") is salt_pepper
     assert corruption.operator_id(salt_pepper) == corruption.operator_id(f"{__name__}:salt_pepper") \
         == f"{__name__}:salt_pepper"
-    assert corruption.operator_id("egr_ms.corruption:gaussian_blur") == "blur"  # a registered one keeps its name
+    assert corruption.operator_id("egr_ms.policy.corruption:gaussian_blur") == "blur"  # a registered one keeps its name
     for ref, message in (("no_such_module_xyz:f", "no module named 'no_such_module_xyz'"),
-                         ("egr_ms.corruption:nothing", "has no attribute 'nothing'"),
-                         ("egr_ms.corruption:TRAIN_SPEC", "is a RectangleSpec, not a callable"),
+                         ("egr_ms.policy.corruption:nothing", "has no attribute 'nothing'"),
+                         ("egr_ms.policy.corruption:TRAIN_SPEC", "is a RectangleSpec, not a callable"),
                          ("blurr", "did you mean 'blur'")):
         with pytest.raises(ValueError, match=message):
             corruption.get_operator(ref)
@@ -285,9 +287,9 @@ L1_MODULE = '''
 from dataclasses import dataclass
 
 from egr_ms.choices import param
-from egr_ms.methods import Method, register_method
-from egr_ms.objective import MethodLoss, flow_pass
-from egr_ms.policy import flow_target
+from egr_ms.policy.methods import Method, register_method
+from egr_ms.policy.objective import MethodLoss, flow_pass
+from egr_ms.policy.model import flow_target
 
 
 @dataclass(frozen=True)
@@ -313,7 +315,7 @@ def test_a_method_registered_outside_the_package_trains_from_the_cli(toy_method,
 
     from PIL import Image
 
-    from egr_ms.eval.tables import training_curves
+    from egr_ms.analysis.tables import training_curves
     from egr_ms.train import threads
     from egr_ms.train.__main__ import main
     from egr_ms.train.trainer import TrainConfig

@@ -6,11 +6,10 @@ import json
 import pytest
 import torch
 
-from egr_ms.normalize import QuantileNormalizer
-from egr_ms.policy import (
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.model import (
     Block,
     FlowPolicy,
-    PolicyConfig,
     RMSNorm,
     WordTokenizer,
     attend,
@@ -23,6 +22,7 @@ from egr_ms.policy import (
     sample_time,
     time_embedding,
 )
+from egr_ms.policy.normalize import QuantileNormalizer
 
 TINY = PolicyConfig(sensors=("head", "tactile"), image_sizes=((16, 16), (8, 8)), patch=8, stem_channels=8,
                     vocab_size=8, max_lang_len=3, state_dim=3, action_dim=2, chunk=4, width=32, expert_width=32,

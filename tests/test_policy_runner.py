@@ -1,12 +1,12 @@
-"""The inference object (egr_ms.policy_runner): select_action's action queue, reset, and its input checks."""
+"""The inference object (egr_ms.policy.runner): select_action's action queue, reset, and its input checks."""
 
 import pytest
 import torch
 
 from egr_ms.demos.dataset import STATE_DIM
 from egr_ms.eval.policies import untrained_checkpoint
-from egr_ms.policy import PolicyConfig
-from egr_ms.policy_runner import PolicyRunner
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.runner import PolicyRunner
 
 TINY = PolicyConfig(chunk=6, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py

@@ -68,7 +68,7 @@ def test_publish_leaves_progress_files_out(tmp_path):
 
 
 def test_training_curves_draw_every_run_and_skip_missing_metrics(tmp_path):
-    from egr_ms.eval.tables import read_metrics, training_curves
+    from egr_ms.analysis.tables import read_metrics, training_curves
 
     header = "step,loss,L_flow,L_inv,L_suff,lr\n"
     (tmp_path / "v.csv").write_text(header + "".join(f"{s},1,{1 / s},0.0,0.0,0.001\n" for s in range(10, 200, 10)))
@@ -126,7 +126,7 @@ def test_pipeline_refuses_a_negative_seed_and_unknown_methods(tmp_path, capsys):
 def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monkeypatch):
     from dataclasses import replace
 
-    from egr_ms.eval import report, study
+    from egr_ms.analysis import report, study
 
     calls = []
     monkeypatch.setattr(report, "render", lambda results, out: calls.append((sorted(p.name for p in results),
@@ -151,7 +151,7 @@ def test_a_clone_adds_its_shard_to_the_published_study(tmp_path, monkeypatch):
     import json
     from dataclasses import replace
 
-    from egr_ms.eval import study
+    from egr_ms.analysis import study
 
     monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
     out, results = tmp_path / "run", tmp_path / "results"
@@ -184,7 +184,7 @@ def test_the_ablations_shard_joins_its_seeds_report_profile_record_and_timings(t
     its own key rather than overwriting the main shard's."""
     from dataclasses import replace
 
-    from egr_ms.eval import report, study
+    from egr_ms.analysis import report, study
 
     calls = []
     monkeypatch.setattr(report, "render", lambda results, out: calls.append(([p.name for p in results], out))
@@ -364,7 +364,7 @@ def test_the_base_is_evaluated_beside_the_runs_and_trained_by_none_of_them(tmp_p
 def test_every_shards_report_has_the_base_beside_its_runs(tmp_path, monkeypatch):
     from dataclasses import replace
 
-    from egr_ms.eval import report, study
+    from egr_ms.analysis import report, study
 
     calls = []
     monkeypatch.setattr(report, "render", lambda results, out: calls.append((sorted(p.name for p in results),

@@ -18,7 +18,7 @@ from egr_ms.demos.benchmark import PACKAGE_DIR
 from egr_ms.eval import cli
 from egr_ms.eval.policies import ENV_IMAGE_SIZES, float_views, load_policies, predict_rows, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
-from egr_ms.policy import PolicyConfig
+from egr_ms.policy.config import PolicyConfig
 
 TINY = PolicyConfig(chunk=8, width=32, expert_width=16, depth=2, n_heads=2, head_dim=16, stem_channels=8)
 PRESS = "EGR-PressButton-v0_s100000_k2"  # a 3-frame segment with a 40-step budget

@@ -290,7 +290,7 @@ def _press(env, depths_mm):
 def test_the_compliant_gel_pushes_back_in_proportion_to_its_press_and_shows_it(env):
     """Force grows smoothly with depth (no force-free travel, no jump) until the backing, the gel's compression is
     the depth, and the tactile image's indentation is the compression; the rigid pad it replaced has no force until
-    its backing and a jump there (scripts/pad_press.py writes the whole curve)."""
+    its backing and a jump there (scripts/diagnosis/pad_press.py writes the whole curve)."""
     from egr_ms.envs import robot
     from egr_ms.envs.robot_urdf import RIGID_PAD_UID
 

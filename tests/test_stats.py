@@ -1,4 +1,4 @@
-"""Evaluation statistics and table rendering (egr_ms.eval.stats, egr_ms.eval.tables) against known answers:
+"""Evaluation statistics and table rendering (egr_ms.analysis.stats, egr_ms.analysis.tables) against known answers:
 closed forms computed here, scipy called directly, plain-loop bootstraps, and numbers printed in the paper's
 appendix C tables."""
 
@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from egr_ms.eval import stats, tables
+from egr_ms.analysis import stats, tables
 
 # Appendix C.2 "Real bi-manual / tactile platform" tables: pooled n/N -> the printed Wilson 95% interval.
 PAPER_WILSON = [

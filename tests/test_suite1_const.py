@@ -11,12 +11,13 @@ import numpy as np
 import pytest
 import torch
 
+from egr_ms.analysis import report
 from egr_ms.demos import trajectory as tj
 from egr_ms.demos.dataset import STATE_DIM, EpisodeActions
-from egr_ms.eval import baselines, cli, report, suite1
+from egr_ms.eval import baselines, cli, suite1
 from egr_ms.eval.policies import Policy, untrained_checkpoint
 from egr_ms.eval.results import read_jsonl
-from egr_ms.policy import PolicyConfig
+from egr_ms.policy.config import PolicyConfig
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # conftest.py
 

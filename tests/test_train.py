@@ -10,8 +10,8 @@ import torch
 
 from egr_ms.demos.collect import collect
 from egr_ms.demos.dataset import STATE_DIM
-from egr_ms.policy import PolicyConfig
-from egr_ms.policy_runner import PolicyRunner
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.runner import PolicyRunner
 from egr_ms.train import trainer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint
 

@@ -6,8 +6,8 @@ Also the env side of the benchmark: ``restore(env, segment)`` puts an env into a
 import numpy as np
 import torch
 
+from egr_ms import maniskill_logs
 from egr_ms.choices import check_choice
-from egr_ms.envs import maniskill_logs
 from egr_ms.envs import robot as _robot  # noqa: F401  (registers the agent)
 from egr_ms.envs import sensor_check as _sensor_check  # noqa: F401
 from egr_ms.envs.distractors import drop_other_distractors

@@ -44,7 +44,7 @@ from dataclasses import dataclass
 import numpy as np
 import sapien
 import torch
-from mani_skill.utils.structs import Actor, Pose
+from mani_skill.utils.structs import Actor
 
 from egr_ms import layout
 from egr_ms.choices import check_choice
@@ -289,19 +289,6 @@ class Distractors:
     def put(self, k: int, xyz: torch.Tensor, yaw: torch.Tensor) -> None:
         """Put distractor k at (b, 3) positions (footprint centre) with (b,) yaws."""
         room.place(self.actors[k], xyz, yaw)
-
-
-def axis_hits_plane(cam_pose: Pose, plane_z: torch.Tensor, max_dist: float = 3.0) -> tuple[torch.Tensor, torch.Tensor]:
-    """Where each camera's optical axis (+x of a SAPIEN camera) meets the plane z = plane_z.
-
-    Returns ``(points (B, 3), hit (B,) bool)``; no hit when the camera looks away from the plane or the
-    point is farther than ``max_dist``.
-    """
-    forward = room.quat_x_axis(cam_pose.q)
-    origin = cam_pose.p
-    t = (plane_z - origin[:, 2]) / forward[:, 2].clamp(max=-1e-6)
-    hit = (forward[:, 2] < -1e-3) & (t > 0) & (t < max_dist)
-    return origin + t[:, None] * forward, hit
 
 
 def scatter_offsets(rng: np.random.RandomState, n: int, r_min: float, r_max: float) -> np.ndarray:

@@ -325,7 +325,7 @@ class MobileBimanual(BaseAgent):
 @register_agent()
 class MobileBimanualRigidPad(MobileBimanual):
     """The robot with the rigid tactile pad it had before the compliant gel: a control for the pad's physics
-    (``scripts/touch_bias.py``), not a benchmark robot."""
+    (``scripts/diagnosis/touch_bias.py``), not a benchmark robot."""
 
     uid = U.RIGID_PAD_UID
     compliant_pad = False

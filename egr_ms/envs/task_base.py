@@ -359,7 +359,7 @@ class SegmentedTask(BimanualEnv):
         task objects, so that they stand beside what the arm works on (RodCode's rod, in the right wrist's
         view) instead of on it. Where the camera sees nothing but task objects (BoardCrack's right wrist, close
         over its board), actors in its view would be in the pad's way: they stopped the scripted expert's slide
-        (``scripts/touch_distractor_control.py``), so there they go where the head camera looks instead.
+        (``scripts/diagnosis/touch_distractor_control.py``), so there they go where the head camera looks instead.
         ``where="surface"``: on the support of the current segment's focal object, 10-16 cm from it.
         Call ``get_obs()`` afterwards for the new view.
         """

@@ -1,6 +1,6 @@
 """Entry point: ``python -m egr_ms.eval`` (Suite 1 / Suite 2) and ``python -m egr_ms.eval report``.
 
-The code lives in ``egr_ms.eval.cli`` (evaluation) and ``egr_ms.eval.report``; run with ``--help`` for the options.
+The code lives in ``egr_ms.eval.cli`` (evaluation) and ``egr_ms.analysis.report``; run with ``--help`` for the options.
 """
 
 from egr_ms.eval.cli import main

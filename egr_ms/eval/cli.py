@@ -144,19 +144,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> dict:
     argv = list(sys.argv[1:] if argv is None else argv)
     if argv[:1] == ["report"]:
-        from egr_ms.eval.report import main as report_main
+        from egr_ms.analysis.report import main as report_main
 
         return report_main(argv[1:])
     import_plugins(argv)
     import torch
 
-    from egr_ms.corruption import get_operator
+    from egr_ms.analysis.report import render
     from egr_ms.demos.benchmark import load_benchmark
     from egr_ms.envs.distractors import get_distractor_set
     from egr_ms.eval.policies import load_policies
-    from egr_ms.eval.report import render
     from egr_ms.eval.suite1 import run_suite1
     from egr_ms.eval.suite2 import Suite2Config, run_suite2
+    from egr_ms.policy.corruption import get_operator
 
     parser = build_parser()
     args = parser.parse_args(argv)

@@ -25,9 +25,10 @@ import torch
 
 from egr_ms import layout, sensors
 from egr_ms.eval.results import file_id
-from egr_ms.methods import run_name
-from egr_ms.policy import PolicyConfig, images_to_float
-from egr_ms.policy_runner import PolicyRunner
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.methods import run_name
+from egr_ms.policy.model import images_to_float
+from egr_ms.policy.runner import PolicyRunner
 from egr_ms.train.checkpoint import CheckpointError
 
 MIN_ROWS = 4  # pad policy calls to this many rows (batch invariance, see the module docstring)
@@ -152,8 +153,8 @@ def untrained_checkpoint(path: str | os.PathLike, instructions: Sequence[str], m
     from dataclasses import asdict
 
     from egr_ms.demos.dataset import STATE_DIM
-    from egr_ms.normalize import QuantileNormalizer
-    from egr_ms.policy import FlowPolicy, WordTokenizer
+    from egr_ms.policy.model import FlowPolicy, WordTokenizer
+    from egr_ms.policy.normalize import QuantileNormalizer
     from egr_ms.train.checkpoint import save_checkpoint
 
     cfg = policy_config or PolicyConfig(chunk=16)

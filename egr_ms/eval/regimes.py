@@ -62,7 +62,7 @@ import torch
 
 from egr_ms import layout, sensors
 from egr_ms.choices import check_choice
-from egr_ms.corruption import Operator, corrupt_sensors, get_operator, start_sequence
+from egr_ms.policy.corruption import Operator, corrupt_sensors, get_operator, start_sequence
 
 ALL = "all"  # --regime all: every segment under each registered regime that applies to its kind
 CLEAN = "Clean"  # the uncorrupted reference: the study's SR changes and claim 3; no Suite 1 Ratio (0 by construction)

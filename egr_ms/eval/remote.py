@@ -35,7 +35,7 @@ import torch
 
 from egr_ms import layout, wire
 from egr_ms import sensors as sensor_registry
-from egr_ms.policy import float_to_uint8
+from egr_ms.policy.model import float_to_uint8
 from egr_ms.train.checkpoint import CheckpointError
 
 RECV_TIMEOUT_S = 600.0  # per answer; an openpi server's first call may compile its model for minutes

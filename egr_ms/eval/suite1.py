@@ -54,12 +54,12 @@ import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.corruption import Operator, get_operator, operator_id
 from egr_ms.env_options import check_env_options
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.baselines import ConstKey, const_chunk
 from egr_ms.eval.policies import Policy, float_views, predict_rows
 from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, JsonlLog, check_distractor_set, check_settings
+from egr_ms.policy.corruption import Operator, get_operator, operator_id
 
 if TYPE_CHECKING:  # annotations only: importing it imports the simulator
     from egr_ms.envs.distractors import DistractorSet

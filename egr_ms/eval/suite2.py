@@ -40,14 +40,14 @@ import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.corruption import Operator, get_operator, operator_id, start_sequence
 from egr_ms.env_options import check_env_options
 from egr_ms.envs.distractors import DEFAULT, DistractorSet, distractor_set_id, get_distractor_set
 from egr_ms.eval import regimes as rg
 from egr_ms.eval.policies import ENV_IMAGE_SIZES, Policy, float_views, predict_rows
 from egr_ms.eval.results import SUITE2_FILE, SUITE2_KEY, JsonlLog, check_distractor_set, check_settings
 from egr_ms.eval.rollout import TrialSpec, make_trial_vector
-from egr_ms.policy import float_to_uint8
+from egr_ms.policy.corruption import Operator, get_operator, operator_id, start_sequence
+from egr_ms.policy.model import float_to_uint8
 
 log = logging.getLogger(__name__)
 

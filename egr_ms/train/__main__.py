@@ -10,7 +10,7 @@ Usage:
     python -m egr_ms.train --import mypkg.methods --l1 --l1.weight 0.3  # a method mypkg.methods registers
 
 Each method's settings are flags ``--<method>.<field>``, one per field of its config dataclass
-(``egr_ms.methods``; ``--help`` lists them with their defaults). ``--augment`` trains the flow loss on inputs
+(``egr_ms.policy.methods``; ``--help`` lists them with their defaults). ``--augment`` trains the flow loss on inputs
 corrupted by EGR's training operator with no consistency terms (is EGR just augmentation?); ``--egr --egr.gating
 uniform`` weights every sensor equally (does the evidence matter?).
 Every method fine-tunes the profile's pretrained base (the paper's protocol, ``egr_ms.train.base``) with the
@@ -30,8 +30,8 @@ import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 
-from egr_ms import methods
 from egr_ms.plugins import add_import_argument, import_plugins
+from egr_ms.policy import methods
 from egr_ms.train.checkpoint import CheckpointError
 
 
@@ -46,7 +46,7 @@ def parse_config(argv: list[str] | None = None):
     for m in methods.METHODS.values():  # one flag per trainable method of the registry
         if m.flags and not m.is_variant:
             method.add_argument(m.flags[0], action="store_const", dest="method", const=m.name, help=m.help or None)
-    add_import_argument(parser, "a method (egr_ms.methods)")
+    add_import_argument(parser, "a method (egr_ms.policy.methods)")
     start = parser.add_mutually_exclusive_group()
     start.add_argument("--pretrain", action="store_true",
                        help="train the profile's base (vanilla, its pretraining recipe; default --data demos/pretrain)")

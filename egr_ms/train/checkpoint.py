@@ -2,7 +2,7 @@
 
 It holds the policy's weights and config, the training config, the fitted state / action normalisers, the tokenizer
 vocabulary, the training data's fingerprint, and (for resume) the optimizer state and step. The inference wrapper
-that evaluators use is ``egr_ms.policy_runner.PolicyRunner``; this module is the one place that reads and writes
+that evaluators use is ``egr_ms.policy.runner.PolicyRunner``; this module is the one place that reads and writes
 the file format.
 """
 

@@ -16,8 +16,9 @@ import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED, training_loss
-from egr_ms.policy import FlowPolicy, PolicyConfig
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.methods import BASELINE, PAPER_METHODS, PROPOSED, training_loss
+from egr_ms.policy.model import FlowPolicy
 
 
 def synthetic_batch(cfg: PolicyConfig, batch: int, seed: int = 0) -> dict:
@@ -45,11 +46,11 @@ def step_time(cfg: PolicyConfig, batch: dict, method: str, estimator: str = "is"
               warmup: int = 2, compile_target: str = "eager") -> tuple[float, float]:
     """(seconds of the ``warmup`` untimed steps, median seconds of the next ``steps``) of one optimizer step.
 
-    ``compile_target`` (``scripts/compile_speed.py``): "eager"; "modules", ``torch.compile`` of the image encoder
-    and every block's ``project`` / ``update`` (``dynamic=True``: EGR's corruptions select a varying number of
+    ``compile_target`` (``scripts/diagnosis/compile_speed.py``): "eager"; "modules", ``torch.compile`` of the image
+    encoder and every block's ``project`` / ``update`` (``dynamic=True``: EGR's corruptions select a varying number of
     rows); "loss", of the whole training-loss function. Compilation happens in the warm-up steps.
     """
-    from egr_ms.objective import EGRConfig
+    from egr_ms.policy.objective import EGRConfig
 
     torch.manual_seed(0)
     model = FlowPolicy(cfg)

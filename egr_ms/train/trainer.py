@@ -24,9 +24,10 @@ import numpy as np
 import torch
 
 from egr_ms import layout
-from egr_ms.methods import make_config, trainable, training_loss
-from egr_ms.normalize import QuantileNormalizer
-from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.methods import make_config, trainable, training_loss
+from egr_ms.policy.model import FlowPolicy, WordTokenizer
+from egr_ms.policy.normalize import QuantileNormalizer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from egr_ms.train.threads import ThreadClaim, claim_threads, one_thread_worker
 
@@ -35,7 +36,7 @@ from egr_ms.train.threads import ThreadClaim, claim_threads, one_thread_worker
 class TrainConfig:
     """Training-loop settings; defaults are the paper's (appendix, training-config table)."""
 
-    method: str = "vanilla"  # a trainable method of egr_ms.methods: vanilla | moddrop | egr | augment | one added
+    method: str = "vanilla"  # a trainable method of egr_ms.policy.methods: vanilla | moddrop | egr | augment | ...
     steps: int = 50_000  # paper: 50k (LoRA on a pretrained pi0.5; we train from scratch, see the profiles)
     batch_size: int = 288  # global batch, split over DDP ranks (paper: 288)
     lr: float = 2.5e-5  # peak (paper, for LoRA adapters on a pretrained model; from scratch needs more)
@@ -236,13 +237,13 @@ def _start_from_base(init: str | os.PathLike, cfg: TrainConfig, dataset) -> tupl
 def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resume: bool, progress: bool,
            benchmark_dir: str | os.PathLike | None, claim: ThreadClaim, keep_every: int | None = None,
            init: str | os.PathLike | None = None, provenance: dict | None = None) -> dict:
+    """One run: the data and its checks, where it starts (a resumed checkpoint, the base, or random weights), the
+    loop, the final policy."""
     from egr_ms.demos.dataset import DemoDataset
-    from egr_ms.progress import progress_bar
 
     rank, world = _dist()
     device = "cuda" if torch.cuda.is_available() else "cpu"
     out = Path(out)
-    ckpt_path = out / "checkpoint.pt"
     torch.manual_seed(cfg.seed)
     dataset = DemoDataset(data, horizon=cfg.policy.chunk, sensors=cfg.policy.sensors)
     check_disjoint_from_benchmark(dataset, benchmark_dir)
@@ -252,38 +253,8 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
         raise ValueError(f"the data's state has {state_dim} dims, the policy expects "
                          f"{cfg.policy.state_dim}")
     base, base_id = _start_from_base(init, cfg, dataset) if init is not None else (None, None)
-    start, ckpt = 0, None
-    if ckpt_path.exists():
-        if not resume:
-            raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
-        ckpt = load_checkpoint(ckpt_path)
-        now, then = asdict(cfg), ckpt["train_config"]
-        diff = {k: (then.get(k), now.get(k)) for k in then.keys() | now.keys()
-                if then.get(k) != now.get(k) and k not in RESULT_NEUTRAL}
-        if diff:
-            raise CheckpointError(f"{ckpt_path} was trained with another config; differing (checkpoint, now): {diff}")
-        if ckpt["data_fingerprint"] != fingerprint:
-            raise CheckpointError(f"{ckpt_path} was trained on other data (fingerprint {ckpt['data_fingerprint']}, "
-                                  f"{data} has {fingerprint})")
-        then_base = (ckpt.get("base") or {}).get("weights")
-        if then_base != (base_id or {}).get("weights"):
-            raise CheckpointError(f"{ckpt_path} was fine-tuned from base {then_base or '(none: random weights)'}, "
-                                  f"this run starts from {(base_id or {}).get('weights') or '(none: random weights)'}"
-                                  f"{f' ({init})' if init else ''}: resume it with its own base, or choose "
-                                  "another --out")
-        start = ckpt["step"]
-    if ckpt is None and base is None:
-        tokenizer = WordTokenizer.build(dataset.instructions() + dataset.language())
-        state_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_states()))
-        action_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_actions()), cfg.action_min_span)
-    else:  # a resumed run's own, or the base's (the paper fine-tunes with pi0.5's tokenizer and norm stats)
-        start_from = ckpt if ckpt is not None else base
-        tokenizer = WordTokenizer.from_dict(start_from["tokenizer"])
-        state_norm = QuantileNormalizer.from_state_dict(start_from["state_norm"])
-        action_norm = QuantileNormalizer.from_state_dict(start_from["action_norm"])
-    if len(tokenizer) > cfg.policy.vocab_size:
-        raise ValueError(f"the instructions have {len(tokenizer)} words, more than vocab_size "
-                         f"{cfg.policy.vocab_size}")
+    ckpt = _resumable_checkpoint(out / "checkpoint.pt", resume, cfg, data, fingerprint, base_id, init)
+    tokenizer, state_norm, action_norm = _text_and_normalisers(dataset, cfg, ckpt or base)
     model = FlowPolicy(cfg.policy).to(device)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, betas=cfg.betas, eps=cfg.eps,
                             weight_decay=cfg.weight_decay)
@@ -292,9 +263,7 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
         opt.load_state_dict(ckpt["optimizer"])
     elif base is not None:
         model.load_state_dict(base["model"])
-    step_fn = LossModule(model, cfg)
-    if world > 1:  # ModDrop's mask tokens (unused by the other methods) make some parameters gradient-free
-        step_fn = torch.nn.parallel.DistributedDataParallel(step_fn, find_unused_parameters=True)
+    start = ckpt["step"] if ckpt is not None else 0
     t_data = time.perf_counter()
     if cfg.cache_images:  # after every check that can refuse the run: decoding takes seconds
         dataset.cache_images()
@@ -314,16 +283,80 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
     meta = dict(policy_config=asdict(cfg.policy), train_config=asdict(cfg), tokenizer=tokenizer.to_dict(),
                 state_norm=state_norm.state_dict(), action_norm=action_norm.state_dict(),
                 data_fingerprint=fingerprint, data=str(data), env_options=dataset.env_options(),
-                sensors=list(cfg.policy.sensors),
-                action_layout=dict(dim=layout.ACTION_DIM), base=base_id,
+                sensors=list(cfg.policy.sensors), action_layout=dict(dim=layout.ACTION_DIM), base=base_id,
                 **({"provenance": provenance} if provenance is not None else {}))
-    log_path = out / "metrics.csv"
+    last, times = _loop(model, opt, loader, cfg, start, out, meta, device, claim, progress, keep_every)
+    summary = dict(method=cfg.method, steps=cfg.steps, resumed_from=start,
+                   base=(base_id or {}).get("weights"), **{k: v for k, v in last.items() if k != "step"})
+    if rank == 0:
+        if times:
+            summary["median_step_s"] = float(np.median(times))
+        save_checkpoint(out / "policy.pt", model=model.state_dict(), step=cfg.steps, **meta)
+        summary["policy"] = str(out / "policy.pt")
+    return summary
+
+
+def _resumable_checkpoint(ckpt_path: Path, resume: bool, cfg: TrainConfig, data, fingerprint: str,
+                          base_id: dict | None, init) -> dict | None:
+    """The run's checkpoint to continue (None: a fresh run), refused unless ``--resume`` and unless it was trained
+    with this config, on this data, from this base."""
+    if not ckpt_path.exists():
+        return None
+    if not resume:
+        raise CheckpointError(f"{ckpt_path} exists: pass --resume to continue it, or choose another --out")
+    ckpt = load_checkpoint(ckpt_path)
+    now, then = asdict(cfg), ckpt["train_config"]
+    diff = {k: (then.get(k), now.get(k)) for k in then.keys() | now.keys()
+            if then.get(k) != now.get(k) and k not in RESULT_NEUTRAL}
+    if diff:
+        raise CheckpointError(f"{ckpt_path} was trained with another config; differing (checkpoint, now): {diff}")
+    if ckpt["data_fingerprint"] != fingerprint:
+        raise CheckpointError(f"{ckpt_path} was trained on other data (fingerprint {ckpt['data_fingerprint']}, "
+                              f"{data} has {fingerprint})")
+    then_base = (ckpt.get("base") or {}).get("weights")
+    if then_base != (base_id or {}).get("weights"):
+        raise CheckpointError(f"{ckpt_path} was fine-tuned from base {then_base or '(none: random weights)'}, "
+                              f"this run starts from {(base_id or {}).get('weights') or '(none: random weights)'}"
+                              f"{f' ({init})' if init else ''}: resume it with its own base, or choose "
+                              "another --out")
+    return ckpt
+
+
+def _text_and_normalisers(dataset, cfg: TrainConfig, start_from: dict | None
+                          ) -> tuple[WordTokenizer, QuantileNormalizer, QuantileNormalizer]:
+    """The tokenizer and the state and action normalisers: fitted to the data for a fresh run, else those of the
+    checkpoint it resumes or the base it fine-tunes (the paper fine-tunes with pi0.5's tokenizer and norm stats)."""
+    if start_from is None:
+        tokenizer = WordTokenizer.build(dataset.instructions() + dataset.language())
+        state_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_states()))
+        action_norm = QuantileNormalizer.fit(torch.from_numpy(dataset.all_actions()), cfg.action_min_span)
+    else:
+        tokenizer = WordTokenizer.from_dict(start_from["tokenizer"])
+        state_norm = QuantileNormalizer.from_state_dict(start_from["state_norm"])
+        action_norm = QuantileNormalizer.from_state_dict(start_from["action_norm"])
+    if len(tokenizer) > cfg.policy.vocab_size:
+        raise ValueError(f"the instructions have {len(tokenizer)} words, more than vocab_size "
+                         f"{cfg.policy.vocab_size}")
+    return tokenizer, state_norm, action_norm
+
+
+def _loop(model: FlowPolicy, opt, loader, cfg: TrainConfig, start: int, out: Path, meta: dict, device: str,
+          claim: ThreadClaim, progress: bool, keep_every: int | None) -> tuple[dict, list[float]]:
+    """The optimizer steps ``start..cfg.steps``: logs every ``log_every`` steps to metrics.csv, checkpoints every
+    ``ckpt_every`` (atomic, with the log flushed first), snapshots every ``keep_every``. Returns the last step's
+    metrics and the step times."""
+    from egr_ms.progress import progress_bar
+
+    rank, world = _dist()
+    step_fn = LossModule(model, cfg)
+    if world > 1:  # ModDrop's mask tokens (unused by the other methods) make some parameters gradient-free
+        step_fn = torch.nn.parallel.DistributedDataParallel(step_fn, find_unused_parameters=True)
+    log_path, ckpt_path = out / "metrics.csv", out / "checkpoint.pt"
     if rank == 0:
         out.mkdir(parents=True, exist_ok=True)
         _truncate_log(log_path, start)
     rows, times, last = [], [], {}
     bar = progress_bar(total=cfg.steps, initial=start, desc=f"train {cfg.method}", disable=not progress or rank != 0)
-    step = start
     model.train()
     for step, batch in enumerate(loader, start=start):
         if claim.rebalance() and rank == 0:  # another run started or ended on this machine
@@ -355,14 +388,7 @@ def _train(cfg: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, re
             # snapshots for a learning curve over steps (python -m egr_ms.eval takes them as any policy.pt)
             save_checkpoint(out / f"policy_step{step + 1}.pt", model=model.state_dict(), step=step + 1, **meta)
     bar.close()
-    summary = dict(method=cfg.method, steps=cfg.steps, resumed_from=start,
-                   base=(base_id or {}).get("weights"), **{k: v for k, v in last.items() if k != "step"})
-    if rank == 0:
-        if times:
-            summary["median_step_s"] = float(np.median(times))
-        save_checkpoint(out / "policy.pt", model=model.state_dict(), step=cfg.steps, **meta)
-        summary["policy"] = str(out / "policy.pt")
-    return summary
+    return last, times
 
 
 def _to(batch: dict, device: str) -> dict:

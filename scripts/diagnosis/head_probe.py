@@ -5,7 +5,7 @@ the head image alone, on the NAV frames of the vision tasks' training demos; epi
 out. Printed every 500 steps: held-out MSE against the constant (the training mean), on all NAV frames and on
 each segment's first 3 frames, where the expert turns toward the work place.
 
-Usage: python scripts/head_probe.py [--data runs/quick/demos/train] [--steps 2000] [--keypoints 0]
+Usage: python scripts/diagnosis/head_probe.py [--data runs/quick/demos/train] [--steps 2000] [--keypoints 0]
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ import numpy as np
 import torch
 
 from egr_ms.demos.dataset import DemoDataset
-from egr_ms.policy import ConvStem, PolicyConfig, sincos_2d
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.model import ConvStem, sincos_2d
 
 TASKS = ["EGR-TidyBlock-v0", "EGR-PushBlock-v0", "EGR-PressButton-v0", "EGR-FetchDeliver-v0", "EGR-ShelfReach-v0"]
 

@@ -8,7 +8,7 @@ radius pos_tol and a uniform yaw in +-yaw_tol, or, ``boundary``, on the circle a
 the expert does the MAN segment from there within its budget.
 
 Usage:
-    python scripts/nav_tolerance.py --seeds 10 --tol 0.04,0.1 --tol 0.08,0.15 --tol 0.1,0.2 [--out FILE]
+    python scripts/diagnosis/nav_tolerance.py --seeds 10 --tol 0.04,0.1 --tol 0.08,0.15 --tol 0.1,0.2 [--out FILE]
 
 FetchDeliver's place follows carry_to_table with the cup in hand; moving the base moves the hand without the cup,
 so only its pick (after drive_to_counter) is measured.
@@ -99,7 +99,7 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     if args.out:
         with atomic_path(args.out) as tmp, open(tmp, "w") as f:
-            f.write(f"# python scripts/nav_tolerance.py --seeds {args.seeds} --first-seed {args.first_seed} "
+            f.write(f"# python scripts/diagnosis/nav_tolerance.py --seeds {args.seeds} --first-seed {args.first_seed} "
                     + " ".join(f"--tol {a},{b}" for a, b in tols) + "\n\n" + text + "\n")
 
 

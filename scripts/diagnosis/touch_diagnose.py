@@ -12,7 +12,8 @@ normal force over the trial's second half (the scripted press holds 1.2 mm, abou
 separate the ways a slide can fail: never sliding, lifting off (pressed share low), stalling (slid little, pressed
 deep), the base drifting the pad off its line, sliding past the feature, or stopping short.
 
-Usage: python scripts/touch_diagnose.py --ckpt NAME=runs/quick/train/egr/policy.pt [--ckpt ...] [--out F.jsonl]
+Usage:
+    python scripts/diagnosis/touch_diagnose.py --ckpt NAME=runs/quick/train/egr/policy.pt [--ckpt ...] [--out F.jsonl]
 """
 
 from __future__ import annotations
@@ -52,7 +53,7 @@ def main() -> None:
     from egr_ms.envs import restore
     from egr_ms.envs.room import wrap_angle
     from egr_ms.eval.policies import float_views
-    from egr_ms.policy_runner import PolicyRunner
+    from egr_ms.policy.runner import PolicyRunner
 
     segs = list(load_benchmark(kinds=("touch",)))[: args.segments]
     envs: dict[str, object] = {}

@@ -3,7 +3,7 @@
 # plain tops (the env option plain_tables), then Suite 1 on the same benchmark segments beside the quick run's vanilla.
 # Needs a finished quick run (bash scripts/quick.sh) for its benchmark and its vanilla records.
 set -euo pipefail
-cd "$(dirname "$0")/.."
+cd "$(dirname "$0")/../.."
 RUN=runs/texture_control QUICK=runs/quick
 for need in "$QUICK/benchmark/benchmark.json" results/quick/eval/vanilla/suite1.jsonl; do
     [ -f "$need" ] || { echo "texture_control: $need is missing; run bash scripts/quick.sh first" >&2; exit 2; }

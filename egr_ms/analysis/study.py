@@ -26,10 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from egr_ms.analysis import stats, tables
+from egr_ms.analysis.report import by_segment, load_records, method_order, seed_mean, seed_rows, segment_values
 from egr_ms.eval import regimes as rg
-from egr_ms.eval import stats, tables
-from egr_ms.eval.report import by_segment, load_records, method_order, seed_mean, seed_rows, segment_values
-from egr_ms.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
+from egr_ms.policy.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
 
 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:

@@ -28,7 +28,7 @@ Choices where the paper is not explicit:
   high only on the feature, trains the invariance to its useless cameras.
 
 Each method's loss is its own function (``vanilla_loss``, ``moddrop_loss``, ``augment_loss``, ``egr_loss``) over
-the shared clean pass ``flow_pass``; ``method_loss`` adds a loss's terms up, and ``egr_ms.methods`` registers the
+the shared clean pass ``flow_pass``; ``method_loss`` adds a loss's terms up, and ``egr_ms.policy.methods`` registers the
 losses by name (``methods.training_loss`` dispatches).
 
 Efficiency, none of which changes the value of the loss (tests compare against the unskipped computation):
@@ -48,8 +48,8 @@ from dataclasses import dataclass, field
 import torch
 
 from egr_ms.choices import param
-from egr_ms.corruption import TRAINING_OPERATOR, corrupt_sensors, get_operator
-from egr_ms.policy import FlowPolicy, flow_target, images_to_float, interpolate, masked_mse, randn, sample_time
+from egr_ms.policy.corruption import TRAINING_OPERATOR, corrupt_sensors, get_operator
+from egr_ms.policy.model import FlowPolicy, flow_target, images_to_float, interpolate, masked_mse, randn, sample_time
 
 ESTIMATORS = ("is", "full")
 GATINGS = ("evidence", "uniform")
@@ -299,7 +299,7 @@ def flow_pass(policy: FlowPolicy, batch: Mapping, g: torch.Generator,
     return FlowPass(images, tokens, prefix, noise, t, x_t, v, masked_mse(v, flow_target(actions, noise), amask))
 
 
-# --- the built-in methods' losses (registered in egr_ms.methods) ---------------------------------------------
+# --- the built-in methods' losses (registered in egr_ms.policy.methods) ---------------------------------------------
 
 
 def vanilla_loss(policy: FlowPolicy, batch: Mapping, cfg: None, g: torch.Generator, **_) -> MethodLoss:

@@ -55,8 +55,8 @@ from egr_ms.plugins import load_reference
 if TYPE_CHECKING:  # annotations only: importing them would import torch
     import torch
 
-    from egr_ms.objective import MethodLoss
-    from egr_ms.policy import FlowPolicy
+    from egr_ms.policy.model import FlowPolicy
+    from egr_ms.policy.objective import MethodLoss
 
 # loss(policy, batch, cfg, generator, **options) -> MethodLoss: the method's clean pass and its extra loss terms.
 # batch: a collated training batch (``objective.method_loss`` lists its keys); cfg: the method's config instance
@@ -190,12 +190,6 @@ def run_name(method: str, config: Mapping[str, Any] | None) -> str:
     return method
 
 
-def default_config(method: str):
-    """An instance of the trainable ``method``'s config with its defaults (None for a method without one)."""
-    cls = trainable(method).resolve_config()
-    return None if cls is None else cls()
-
-
 def make_config(method: str, config: Any = None):
     """``config`` as the trainable ``method``'s config instance: None gives the defaults, a dict (a checkpoint's
     ``train_config["method_config"]``) is built into the dataclass; another type is a clear error."""
@@ -265,25 +259,26 @@ def training_loss(policy: FlowPolicy, batch: Mapping, method: str, cfg: Any = No
     its config (``cfg``: an instance, a dict of fields, or None for the defaults; ``options``: skip_zero,
     reencode_all, flow_samples). The dispatch lives here, not in ``objective``, so that the objective's maths
     never imports the registry that names them (no import cycle)."""
-    from egr_ms.objective import method_loss
+    from egr_ms.policy.objective import method_loss
 
     return method_loss(policy, batch, trainable(method).resolve_loss(), make_config(method, cfg), generator,
                        **options)
 
 
 # --- the study's methods: the paper's three, then the ablations a reviewer asks for (is EGR just augmentation? does
-# the evidence matter? is the touch slides' shut gate what holds EGR back there?). Losses in egr_ms.objective, where
-# they are documented. EGR's step_cost: 0.365 s against 0.129 s per step at batch 16, one thread (2.8x)
-register_method(Method("vanilla", "egr_ms.objective:vanilla_loss", "vanilla", order=0, study=True))
-register_method(Method("moddrop", "egr_ms.objective:moddrop_loss", "ModDrop", ("--moddrop",), order=1, study=True,
+# the evidence matter? is the touch slides' shut gate what holds EGR back there?). Losses and configs in
+# egr_ms.policy.objective, where they are documented. EGR's step_cost: measured by python -m egr_ms.bench train
+_OBJ = "egr_ms.policy.objective"
+register_method(Method("vanilla", f"{_OBJ}:vanilla_loss", "vanilla", order=0, study=True))
+register_method(Method("moddrop", f"{_OBJ}:moddrop_loss", "ModDrop", ("--moddrop",), order=1, study=True,
                        help="ModDrop: replace each sensor's tokens by its mask token with probability p",
-                       config="egr_ms.objective:ModDropConfig"))
-register_method(Method("egr", "egr_ms.objective:egr_loss", "EGR", ("--egr",), order=4, study=True, step_cost=2.8,
+                       config=f"{_OBJ}:ModDropConfig"))
+register_method(Method("egr", f"{_OBJ}:egr_loss", "EGR", ("--egr",), order=4, study=True, step_cost=2.8,
                        help="EGR: the flow loss plus the evidence-gated invariance and sufficiency terms",
-                       config="egr_ms.objective:EGRConfig"))
-register_method(Method("augment", "egr_ms.objective:augment_loss", "augment", ("--augment",), order=2, study=True,
+                       config=f"{_OBJ}:EGRConfig"))
+register_method(Method("augment", f"{_OBJ}:augment_loss", "augment", ("--augment",), order=2, study=True,
                        help="ablation: EGR's corruption as plain augmentation, no consistency losses",
-                       config="egr_ms.objective:AugmentConfig"))
+                       config=f"{_OBJ}:AugmentConfig"))
 register_method(Method("egr_uniform", None, "EGR uniform", ("--egr", "--egr.gating", "uniform"), order=3,
                        trains="egr", sets=(("gating", "uniform"),), study=True))
 register_method(Method("egr_contact", None, "EGR contact gate", ("--egr", "--egr.gate", "contact"), order=4,

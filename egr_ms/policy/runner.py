@@ -22,8 +22,9 @@ from collections.abc import Mapping, Sequence
 
 import torch
 
-from egr_ms.normalize import QuantileNormalizer
-from egr_ms.policy import FlowPolicy, PolicyConfig, WordTokenizer, images_to_float
+from egr_ms.policy.config import PolicyConfig
+from egr_ms.policy.model import FlowPolicy, WordTokenizer, images_to_float
+from egr_ms.policy.normalize import QuantileNormalizer
 from egr_ms.train.checkpoint import CheckpointError, load_checkpoint
 
 

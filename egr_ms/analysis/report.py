@@ -34,11 +34,11 @@ from pathlib import Path
 
 import numpy as np
 
+from egr_ms.analysis import stats, tables
 from egr_ms.eval import regimes as rg
-from egr_ms.eval import stats, tables
 from egr_ms.eval.results import SUITE1_FILE, SUITE1_KEY, SUITE2_FILE, SUITE2_KEY, read_jsonl
-from egr_ms.methods import PROPOSED, method_order
 from egr_ms.plugins import add_import_argument, import_plugins
+from egr_ms.policy.methods import PROPOSED, method_order
 
 log = logging.getLogger(__name__)
 

@@ -7,7 +7,7 @@ closest and final distance, final yaw error, and the base-action error against t
 and the later part of the trial (if the error grows once the policy has left the demonstrations' states, the
 failure is covariate shift; if it is large from the start, it is not).
 
-Usage: python scripts/nav_diagnose.py --ckpt runs/quick/train/vanilla/policy.pt [--stride 8] [--train-seeds 5]
+Usage: python scripts/diagnosis/nav_diagnose.py --ckpt runs/quick/train/vanilla/policy.pt [--stride 8] [--train-seeds 5]
 """
 
 from __future__ import annotations
@@ -45,7 +45,7 @@ def main() -> None:
     from egr_ms.envs import fresh_reset, restore
     from egr_ms.envs.room import wrap_angle
     from egr_ms.eval.policies import float_views
-    from egr_ms.policy_runner import PolicyRunner
+    from egr_ms.policy.runner import PolicyRunner
 
     runner = PolicyRunner.load(args.ckpt)
     stride = args.stride or runner.cfg.chunk // 2

@@ -8,7 +8,7 @@ method is timed eagerly and with two compile targets:
 Printed: compile time (the warm-up steps) and the median step after it, and the ratio to eager. Why it exists:
 issue 13's budget is EGR's training time, and results/diagnosis/README.md (section 16) records what this found.
 
-Usage: python scripts/compile_speed.py [--methods vanilla,egr] [--steps 12] [--warmup 4]
+Usage: python scripts/diagnosis/compile_speed.py [--methods vanilla,egr] [--steps 12] [--warmup 4]
 """
 
 from __future__ import annotations

@@ -6,7 +6,7 @@ steps, next to the MSE of the constant (the mean chunk of those frames). A polic
 observations beats the constant on the frames it was trained on; one that samples its actions' marginal scores
 about twice the constant (the variance of a sample is the constant's error, twice).
 
-Usage: python scripts/train_fit.py --ckpt runs/quick/train/vanilla/policy.pt --data runs/quick/demos/train
+Usage: python scripts/diagnosis/train_fit.py --ckpt runs/quick/train/vanilla/policy.pt --data runs/quick/demos/train
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import collections
 import torch
 
 from egr_ms.demos.dataset import DemoDataset
-from egr_ms.policy_runner import PolicyRunner
+from egr_ms.policy.runner import PolicyRunner
 
 FRACTIONS = (0.0, 0.25, 0.5, 0.75)
 

@@ -5,7 +5,7 @@ useful / useless sensors and regimes and its mean evidence within 0.005 per sens
 (from ``snapshots.h5``) are compared apart: the largest difference of a normalised action component over the
 segment's own frames. Prints a markdown table and the segments whose labels differ.
 
-Usage: python scripts/compare_benchmarks.py OLD_FOLDER NEW_FOLDER
+Usage: python scripts/diagnosis/compare_benchmarks.py OLD_FOLDER NEW_FOLDER
 """
 
 from __future__ import annotations

@@ -7,7 +7,7 @@ gets the slide's budget to finish it. A learned policy's outcome changes under a
 then the policy's, not the scene's.
 
 Usage:
-    python scripts/touch_distractor_control.py --seeds 10 [--first-seed 100000] [--out FILE]
+    python scripts/diagnosis/touch_distractor_control.py --seeds 10 [--first-seed 100000] [--out FILE]
 """
 
 from __future__ import annotations
@@ -71,7 +71,7 @@ def main(argv: list[str] | None = None) -> None:
     print(text)
     if args.out:
         with atomic_path(args.out) as tmp, open(tmp, "w") as f:
-            f.write(f"# python scripts/touch_distractor_control.py --seeds {args.seeds} --first-seed "
+            f.write(f"# python scripts/diagnosis/touch_distractor_control.py --seeds {args.seeds} --first-seed "
                     f"{args.first_seed}\n\nScripted expert's slide success with the distractors placed as the slide "
                     f"starts.\n\n{text}\n")
 

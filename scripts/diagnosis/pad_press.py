@@ -10,7 +10,8 @@ normal force PhysX reports on the pad, and the indentation the tactile image sho
 (seed 0, the compliant pad), the tactile image at evenly spaced frames of its slide segment and on its last frames,
 each with the tactile evidence E, the press depth and the normal force.
 
-Usage: python scripts/pad_press.py [--out results/touch_pad/press_curve] [--slides results/touch_pad/slides.png]
+Usage:
+    python scripts/diagnosis/pad_press.py [--out results/touch_pad/press_curve] [--slides results/touch_pad/slides.png]
 """
 
 from __future__ import annotations

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from egr_ms.eval.stats import relative_gain, significance_marker
+from egr_ms.analysis.stats import relative_gain, significance_marker
 
 Row = Mapping[str, object] | Sequence[object]
 

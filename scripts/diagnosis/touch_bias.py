@@ -10,7 +10,7 @@ expert's goal moved on (it caught on something) and the fastest step (a slip aft
 episode, flushed as it finishes; a re-run skips the rows already there. Prints and writes a markdown table
 (``--table``).
 
-Usage: python scripts/touch_bias.py [--robot egr_bimanual|egr_bimanual_rigid_pad] [--seeds 20]
+Usage: python scripts/diagnosis/touch_bias.py [--robot egr_bimanual|egr_bimanual_rigid_pad] [--seeds 20]
                                     [--out results/touch_pad/bias.jsonl] [--table results/touch_pad/bias.md]
 """
 
