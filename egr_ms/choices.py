@@ -1,5 +1,6 @@
 """One "unknown X (did you mean Y?); choose from ..." error for every named choice (tasks, regimes, profiles ...),
-and one "NAME='x' is not a number" error for every number read from an environment variable."""
+one "NAME='x' is not a number" error for every number read from an environment variable, and ``param``, a config
+field with its help."""
 
 from __future__ import annotations
 
@@ -11,8 +12,8 @@ from collections.abc import Iterable
 def choice_error(kind: str, value, choices: Iterable) -> ValueError:
     """The error for ``value`` not in ``choices``, with the closest choice as a hint.
 
-    >>> str(choice_error("regime", "Claen", ["Clean", "NoUseless"]))
-    "unknown regime 'Claen' (did you mean 'Clean'?); choose from Clean, NoUseless"
+    >>> str(choice_error("profile", "quik", ["quick", "smoke"]))
+    "unknown profile 'quik' (did you mean 'quick'?); choose from quick, smoke"
     """
     choices = [str(c) for c in choices]
     close = difflib.get_close_matches(str(value), choices, n=1)

@@ -128,3 +128,21 @@ def test_an_episode_missing_a_dataset_names_the_file_and_the_dataset(tmp_path):
     (found,) = find_episodes(tmp_path)
     with pytest.raises(tj.TrajectoryError, match=r"traj_9.h5 lacks /traj_9/obs/extra/tactile_contact_id \(schema"):
         load_episode(*found)
+
+
+def test_lerobots_own_class_loads_the_export_in_a_fresh_interpreter(demos, tmp_path):
+    """What a user types, in this environment: LeRobot's ``LeRobotDataset`` imported directly in a new Python that
+    never imports egr_ms (no shim; scripts/setup.sh makes torchvision importable beside the CPU torch)."""
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "lerobot"
+    export.main(["lerobot", "--data", str(demos), "--out", str(out), "--quiet"])
+    code = ("import sys; from ledataset.datasets.lerobot_dataset import LeRobotDataset; "
+            f"ds = LeRobotDataset({export.REPO_ID!r}, root={str(out)!r}); f = ds[0]; "
+            "assert 'egr_ms' not in sys.modules; print(len(ds), tuple(f['observation.images.head'].shape))")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
+                         env=dict(os.environ, HF_HUB_OFFLINE="1"), cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.split() == ["8", "(3,", "64,", "64)"]

@@ -97,8 +97,8 @@ def provenance(profile) -> dict:
 
 
 # TrainConfig fields that change no weight (how often to log and checkpoint, loader processes, the image cache)
-# or that vanilla does not read (EGR's and the other methods' settings)
-NOT_RECIPE = ("num_workers", "log_every", "ckpt_every", "cache_images", "egr")
+# or that vanilla does not read (the other methods' settings; "egr": where they were kept before methods owned them)
+NOT_RECIPE = ("num_workers", "log_every", "ckpt_every", "cache_images", "method_config", "egr")
 
 
 def recipe(cfg) -> dict:
@@ -115,7 +115,9 @@ def _jsonable(obj):
     return obj
 
 
-INFO_KEYS = ("commit",)  # recorded for people (which checkout built it), not compared
+# recorded for people, not compared: which checkout built it; and, for a base whose sources changed without a change
+# of what they compute, the evidence that they compute the same (``attested``: results/base/README.md)
+INFO_KEYS = ("commit", "attested")
 
 
 def provenance_diff(recorded: dict, expected: dict, prefix: str = "") -> list[str]:
