@@ -53,7 +53,9 @@ def test_each_method_trains_and_writes_a_runnable_policy(demos, tmp_path, method
     if method == "egr":
         assert summary["corrupted_passes"] >= 1  # the pushes carry evidence: some rows are regularised
     rows = (tmp_path / "run" / "metrics.csv").read_text().splitlines()
-    assert rows[0].startswith("step,loss,L_flow,L_inv") and len(rows) == 1 + 6
+    # the columns are the metrics the method returns: EGR's terms for EGR only
+    assert rows[0].startswith("step,loss,L_flow," + ("L_inv,L_suff," if method == "egr" else "")) and len(rows) == 7
+    assert ("L_inv" in rows[0]) == (method == "egr") and rows[0].endswith("lr,grad_norm,step_time")
     runner = PolicyRunner.load(tmp_path / "run" / "policy.pt")
     assert runner.method == method
     imgs = {s: torch.zeros(2, *hw, 3, dtype=torch.uint8) for s, hw in zip(TINY.sensors, TINY.image_sizes,

@@ -399,16 +399,16 @@ FIRST_FIELDS = ("step", "loss", "L_flow")  # metrics.csv's first columns; then t
 
 
 def log_fields(rows: list[dict], have: Sequence[str] = ()) -> list[str]:
-    """metrics.csv's columns: ``have`` (the file's header), then every key of ``rows`` not in it, the first
-    columns first: a method's metrics are whatever its loss returns.
+    """metrics.csv's columns: ``have`` (the file's header), then every key of ``rows`` not in it: a method's metrics
+    are whatever its loss returns. A new file puts the first columns first, then the losses (``L_*``).
 
-    >>> log_fields([{"step": 1, "L_flow": 0.1, "L_l1": 0.2, "lr": 1e-3, "loss": 0.3}])
-    ['step', 'loss', 'L_flow', 'L_l1', 'lr']
+    >>> log_fields([{"step": 1, "L_flow": 0.1, "passes": 1, "L_l1": 0.2, "lr": 1e-3, "loss": 0.3}])
+    ['step', 'loss', 'L_flow', 'L_l1', 'passes', 'lr']
     """
-    fields = list(have) or [k for k in FIRST_FIELDS if any(k in r for r in rows)]
-    for r in rows:
-        fields += [k for k in r if k not in fields]
-    return fields
+    keys = list(dict.fromkeys(k for r in rows for k in r))
+    fields = list(have) or [k for k in FIRST_FIELDS if k in keys] + [k for k in keys if k.startswith("L_")
+                                                                         and k not in FIRST_FIELDS]
+    return fields + [k for k in keys if k not in fields]
 
 
 def _append_log(path: Path, rows: list[dict]) -> None:
