@@ -21,7 +21,7 @@ class PolicyConfig:
     stem_channels: int = 32  # channels of the stem's first conv (doubled in the second)
     # spatial-softmax keypoints (robomimic / diffusion_policy's image head at 84-96 px): K expected (x, y) feature
     # positions of the stem's H/4 map, one extra token per sensor; 0 turns it off. Why: see ``ConvStem``
-    keypoints: int = 32  # with the action span floor: MAN approach 30% vs 11%, NAV closest 0.20 vs 0.49 m (quick)
+    keypoints: int = 32  # with the action span floor (results/history.md, "the action span floor and the keypoints")
     vocab_size: int = 128  # >= len(WordTokenizer); words of a few task instructions (pi0.5: 257k SentencePiece)
     max_lang_len: int = 16  # language tokens per prompt (pi0.5: 200, state tokens included)
     state_dim: int = 33  # proprio state (demos.dataset.state_vector), one projected token (pi0.5: 256-bin tokens)

@@ -50,13 +50,13 @@ class TrainConfig:
     # the narrow action expert runs once per draw: a lower-variance estimate of the same loss for little compute
     flow_samples: int = 1
     # Action normalisation (pi0.5's q01 / q99) widens a narrower range to this span (env actions lie in [-1, 1]).
-    # A sparse dim, such as an arm's sideways command, spans 0.12 between q01 and q99: pi0.5's rule magnified its
-    # rare large commands to 17 normalised units, and their squared errors swamped the flow loss (README, Policy)
+    # Why: pi0.5's rule magnified a sparse dim's rare large commands (an arm's sideways one) many-fold, and their
+    # squared errors swamped the flow loss (results/diagnosis/README.md, section 4)
     action_min_span: float = 1.0
     # Frame sampling balanced over segment types, (task, segment name): a frame is drawn with weight n_g^-balance,
     # n_g the frames of its type. 0 draws frames uniformly (as openpi and LeRobot do); 1 gives every segment type
-    # the same share. Why: NAV drives are 66% of the quick demos' frames and the MAN approaches (pick, press,
-    # push, grasp) 7%, so a uniform draw spends few steps where the policy is weakest (results/diagnosis)
+    # the same share. Why: NAV drives are most of the demos' frames and the MAN approaches (pick, press, push,
+    # grasp) few, so a uniform draw spends few steps where the policy is weakest (results/diagnosis/README.md, 8)
     balance: float = 0.0
     seed: int = 0
     num_workers: int = 8  # DataLoader workers per rank (paper: 8)
