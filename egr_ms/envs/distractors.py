@@ -190,8 +190,8 @@ OOD = DistractorSet(
                                                          Part("box", (0.012, 0.05, 0.03), at=(0, 0, 0.03))))),
     # "beside": in a camera's view, off the task objects ("camera": across its picture's middle; "surface": next to
     # the focal object). Why beside: placed across the right wrist's view, the actors land on the board or rod and
-    # stop the scripted expert's slide in 20 of 20 trials; beside, the expert succeeds in 20 of 20, so what they
-    # change in a policy's outcome is distraction, not blocking (results/diagnosis, touch distractors). The right
+    # block the scripted expert's slide; beside, the expert succeeds, so what they change in a policy's outcome is
+    # distraction, not blocking (results/diagnosis/README.md, section 12). The right
     # wrist: the camera of the touch slides' arm (both slide with the right pad), the view a slide's policy could be
     # distracted in; the head camera (the benchmark's placement before) takes them where the wrist sees nothing but
     # the task object (BoardCrack, ``place_distractors``)
