@@ -37,3 +37,29 @@ def test_a_cut_multibyte_character_is_a_torn_line(tmp_path):
     assert len(log.records) == 1
     log.append({"segment": "b", "trial": 0})
     assert len(read_jsonl(path)) == 2
+
+
+def test_the_report_refuses_to_pool_records_made_under_other_env_options_or_distractor_sets(tmp_path):
+    from pathlib import Path
+
+    import pytest
+
+    from egr_ms.analysis.report import load_records
+
+    def folder(name: str, **fields) -> Path:
+        d = tmp_path / name
+        d.mkdir()
+        rec = dict(suite=1, ckpt_id=name, ckpt=f"{name}.pt", method=name, train_seed=0, segment="s", task="t",
+                   kind="touch", regime="RealDistractor", **fields)
+        (d / "suite1.jsonl").write_text(json.dumps(rec) + "\n")
+        return d
+
+    old = folder("old")  # from before either field: the defaults and the built-in set
+    same = folder("same", env_options={"base_deadband": 0.0, "plain_tables": False}, distractors="ood")
+    assert len(load_records([old, same])[0]) == 2
+    plain = folder("plain", env_options={"plain_tables": True})
+    with pytest.raises(ValueError, match="different env options"):
+        load_records([old, plain])
+    cones = folder("cones", distractors="cones")
+    with pytest.raises(ValueError, match="regime RealDistractor were made with distractor sets cones, ood"):
+        load_records([old, cones])

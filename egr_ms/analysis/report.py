@@ -24,6 +24,7 @@ Bars show mean SR ± SE over segments (``tables.bar_chart`` draws symmetric erro
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import math
 import os
@@ -90,7 +91,36 @@ def _dedupe(records: list[tuple[dict, Path]], key: tuple[str, ...]) -> list[dict
     if clash:
         raise ValueError(f"several checkpoints share a method name and training seed {clash}; evaluate them with "
                          "--ckpt NAME=PATH")
+    check_one_protocol(out)
     return out
+
+
+def check_one_protocol(records: Sequence[dict]) -> None:
+    """Refuse records that a table would compare although they were made under different conditions: other env
+    options (``egr_ms.env_options``), or another distractor set for one regime (a record without the field predates
+    it: the defaults, and the built-in set ``ood``).
+
+    >>> check_one_protocol([{"regime": "R", "distractors": "ood"}, {"regime": "R"}])
+    >>> check_one_protocol([{"regime": "R", "distractors": "ood"}, {"regime": "R", "distractors": "cones"}])
+    Traceback (most recent call last):
+    ...
+    ValueError: the records of regime R were made with distractor sets cones, ood: report each set on its own
+    """
+    from egr_ms.env_options import check_env_options
+
+    options = {json.dumps(check_env_options(r.get("env_options") or {}), sort_keys=True) for r in records}
+    if len(options) > 1:
+        raise ValueError(f"the records were made with different env options ({'; '.join(sorted(options))}): "
+                         "report each on its own")
+    placing = {r.get("regime") for r in records if "distractors" in r}  # regimes whose records name their set
+    sets = defaultdict(set)
+    for r in records:
+        if r.get("regime") in placing:
+            sets[r["regime"]].add(r.get("distractors", "ood"))
+    for regime, made in sets.items():
+        if len(made) > 1:
+            raise ValueError(f"the records of regime {regime} were made with distractor sets {', '.join(sorted(made))}:"
+                             " report each set on its own")
 
 
 def _best(values: dict[str, float], lower: bool) -> set[str]:
