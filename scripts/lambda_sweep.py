@@ -1,9 +1,11 @@
 """Is a null result EGR's or its lambdas'? (issue 26 item 6): EGR fine-tuned from the base with lambda_inv and
 lambda_suff both scaled 1x, 10x and 100x the paper's (0.2 and 0.1), at two fine-tuning seeds, then Suite 1 under
-every regime and Suite 2 Clean on every benchmark segment; vanilla (lambda 0) beside it.
+every regime and Suite 2 Clean on every benchmark segment (``--suite2-regime all``: Suite 2 under every regime);
+vanilla (lambda 0) beside it.
 
 Usage:
     python scripts/lambda_sweep.py run [--run runs/quick] [--points 10:0,100:0,10:1,100:1,1:1] [--jobs 2]
+                                       [--suite2-regime Clean|all]
     python scripts/lambda_sweep.py report [--run runs/quick] [--out results/base/lambda_sweep]
 
 A point SCALE:SEED is its own fine-tune (``RUN/lambda_sweep/egr_x<SCALE>_seed<SEED>``); the paper's lambdas at
@@ -52,7 +54,7 @@ def folders(run: Path, scale: str, seed: int) -> tuple[Path, Path]:
     return f, f / "eval"
 
 
-def point(run: Path, scale: str, seed: int) -> None:
+def point(run: Path, scale: str, seed: int, suite2_regime: str = CLEAN) -> None:
     ckpt_dir, ev = folders(run, scale, seed)
     if not (ckpt_dir / "policy.pt").exists():
         if scale == "0":
@@ -71,8 +73,8 @@ def point(run: Path, scale: str, seed: int) -> None:
     common = ["--ckpt", f"{name}={ckpt_dir / 'policy.pt'}", "--benchmark", str(run / "benchmark"), "--train-data",
               str(run / "demos/train"), "--out", str(ev), "--threads", "1", "--no-report", "--quiet"]
     with open(ev / "sweep.log", "a") as log:
-        for suite, regime, extra in (("1", "all", []), ("2", CLEAN, ["--trials", "2", "--num-envs", "1", "--vector",
-                                                                      "sync"])):
+        for suite, regime, extra in (("1", "all", []), ("2", suite2_regime, ["--trials", "2", "--num-envs", "1",
+                                                                              "--vector", "sync"])):
             subprocess.run([PY, "-m", "egr_ms.eval", "--suite", suite, "--regime", regime, *extra, *common],
                            check=True, stdout=log, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
 
@@ -90,8 +92,13 @@ def parse_points(spec: str) -> list[tuple[str, int]]:
 def summary(ev: Path, name: str) -> dict:
     """Suite 1 Ratio % per panel (ratio of the means over segments) and pooled Clean success per group."""
     s1 = [r for r in read_jsonl(ev / SUITE1_FILE) if r["method"] == name]
-    s2 = [r for r in read_jsonl(ev / SUITE2_FILE) if r["method"] == name and r["regime"] == CLEAN]
+    s2_all = [r for r in read_jsonl(ev / SUITE2_FILE) if r["method"] == name]
+    s2 = [r for r in s2_all if r["regime"] == CLEAN]
     out = {}
+    for kind, regime in PANELS:  # Suite 2 under the corruption, where the point ran it (--suite2-regime all)
+        rs = [r for r in s2_all if r["kind"] == kind and r["regime"] == regime]
+        if rs:
+            out[f"S2 {kind} {regime}"] = (sum(bool(r["success"]) for r in rs), len(rs))
     for kind, regime in PANELS:
         rs = [r for r in s1 if r["kind"] == kind and r["regime"] == regime]
         out[f"{kind} {regime}"] = (100 * (np.mean([r["mse_corrupt"] for r in rs]) /
@@ -120,7 +127,11 @@ def report(run: Path, out: Path, points: list[tuple[str, int]]) -> None:
                      f"{0.1 * int(scale):g})", "seed": seed,
                      **{f"S1 {k} %": f"{s[k]:+.1f}" for k in PANEL_NAMES},
                      **{f"{g} Clean": tables.format_fraction(*s[g]) for g in GROUPS}})
-    header = ["lambdas", "seed", *[f"S1 {k} %" for k in PANEL_NAMES], *[f"{g} Clean" for g in GROUPS]]
+    s2_panels = [k for k in PANEL_NAMES if any(f"S2 {k}" in s for s in found.values())]
+    for row, s in zip(rows, found.values(), strict=True):
+        row.update({f"S2 {k}": tables.format_fraction(*s[f"S2 {k}"]) if f"S2 {k}" in s else "" for k in s2_panels})
+    header = ["lambdas", "seed", *[f"S1 {k} %" for k in PANEL_NAMES], *[f"{g} Clean" for g in GROUPS],
+              *[f"S2 {k}" for k in s2_panels]]
     table = tables.markdown_table(header, rows)
     tables.write_atomic(out / "lambda_sweep.md", table + "\n")
     print(table)
@@ -169,12 +180,14 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--run", default="runs/quick")
     p.add_argument("--points", default="10:0,100:0,10:1,100:1,1:1")
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--suite2-regime", default=CLEAN,
+                   help="Suite 2's regime per point: Clean (the sweep's), or all (its corrupted success too)")
     p.add_argument("--out", default="results/base/lambda_sweep")
     args = p.parse_args(argv)
     run, points = Path(args.run), parse_points(args.points)
     if args.action == "run":
         with ThreadPoolExecutor(args.jobs) as pool:
-            for f in [pool.submit(point, run, s, k) for s, k in points]:
+            for f in [pool.submit(point, run, s, k, args.suite2_regime) for s, k in points]:
                 f.result()
     report(run, Path(args.out), sorted({("0", 0), ("1", 0), *points}, key=lambda p: (int(p[0]), p[1])))
 
