@@ -125,7 +125,7 @@ def report(run: Path, out: Path, points: list[tuple[str, int]]) -> None:
             shutil.copyfile(ev / f, dest / f)
         rows.append({"lambdas": "vanilla (0)" if scale == "0" else f"{scale}x ({0.2 * int(scale):g}, "
                      f"{0.1 * int(scale):g})", "seed": seed,
-                     **{f"S1 {k} %": f"{s[k]:+.1f}" for k in PANEL_NAMES},
+                     **{f"S1 {k} %": f"{s[k]:+.1f}" if np.isfinite(s[k]) else "n/a" for k in PANEL_NAMES},
                      **{f"{g} Clean": tables.format_fraction(*s[g]) for g in GROUPS}})
     s2_panels = [k for k in PANEL_NAMES if any(f"S2 {k}" in s for s in found.values())]
     for row, s in zip(rows, found.values(), strict=True):
