@@ -123,8 +123,9 @@ def report(run: Path, out: Path, points: list[tuple[str, int]]) -> None:
         dest.mkdir(parents=True, exist_ok=True)
         for f in (SUITE1_FILE, SUITE2_FILE):
             shutil.copyfile(ev / f, dest / f)
-        rows.append({"lambdas": "vanilla (0)" if scale == "0" else f"{scale}x ({0.2 * int(scale):g}, "
-                     f"{0.1 * int(scale):g})", "seed": seed,
+        paper = EGRConfig()
+        rows.append({"lambdas": "vanilla (0)" if scale == "0" else f"{scale}x ({paper.lambda_inv * int(scale):g}, "
+                     f"{paper.lambda_suff * int(scale):g})", "seed": seed,
                      **{f"S1 {k} %": f"{s[k]:+.1f}" if np.isfinite(s[k]) else "n/a" for k in PANEL_NAMES},
                      **{f"{g} Clean": tables.format_fraction(*s[g]) for g in GROUPS}})
     s2_panels = [k for k in PANEL_NAMES if any(f"S2 {k}" in s for s in found.values())]

@@ -256,7 +256,7 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
               distractors: str = "ood", env_options: dict | None = None) -> list[dict]:
     """Records of one policy on one segment's regimes; ``operator``: the operator's identity (``operator_id``),
     ``distractors``: the distractor set's (``distractor_set_id``), in the records of regimes that place it;
-    ``env_options``: the envs' options."""
+    ``env_options``: the envs' options, checked by ``run_suite1``."""
     cfg = pol.runner.cfg
     n = seg.length
     gt, mask = target_chunks(seg.actions, n, cfg.chunk, end=n)
@@ -282,6 +282,6 @@ def _evaluate(pol: Policy, seg, clean: dict, full_views: dict, corrupt: dict, re
                         mse_full=mse_full, mse_corrupt=mse_corrupt, mse_const=mse_const, delta=mse_corrupt - mse_full,
                         ratio=100.0 * (mse_corrupt - mse_full) / mse_full if mse_full > 0 else None,
                         pred_shift=float(shift.mean()), corrupted=rg.corrupted_sensors(seg, regime), operator=operator,
-                        env_options=check_env_options(dict(env_options or {})))
+                        env_options=dict(env_options or {}))
                    | ({"distractors": distractors} if rg.places_distractors(regime) else {}))
     return out
