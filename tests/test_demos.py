@@ -144,7 +144,7 @@ def test_an_episode_does_not_depend_on_what_its_process_ran_before(demos, tmp_pa
 def test_failed_episodes_are_counted_not_kept_and_not_retried(demos, tmp_path, monkeypatch):
     calls = []
 
-    def fake_record(env, task_id, seed, task_dir, noise=None):
+    def fake_record(env, task_id, seed, task_dir, *args):
         calls.append(seed)
         return dict(success=seed % 2 == 0, frames=10 if seed % 2 == 0 else 0, seconds=0.1)
 
@@ -342,6 +342,43 @@ def test_dart_noise_perturbs_the_executed_actions_and_keeps_the_experts_labels(d
         env.close()
     with pytest.raises(tj.TrajectoryError, match="action noise"):
         col.collect([TASK], episodes=2, seed=100, out=demos[0], progress=False, noise=noise)
+
+
+def test_dagger_lets_the_policy_drive_its_share_and_keeps_the_experts_labels(demos, tmp_path):
+    """With DAgger the policy executes what the coin gives it, in the skills asked for only, and the expert labels
+    every step; the episode is deterministic given its seed and records its driver; beta 1 is the plain demo; a
+    folder collected with another mixture refuses the run."""
+    from egr_ms.demos.dagger import DAgger
+    from egr_ms.demos.dataset import load_episode
+    from egr_ms.eval.policies import untrained_checkpoint
+    from egr_ms.train.base import load_base
+
+    instruction = tj.read_meta(demos[0] / TASK / "traj_100.json")["episodes"][0]["instruction"]
+    ckpt = untrained_checkpoint(tmp_path / "policy.pt", [instruction], perturb=0.05)
+    dagger = DAgger(str(ckpt), beta=0.5, hold=4, skills=("NAV",))
+    runs = []
+    for out in (tmp_path / "a", tmp_path / "b"):
+        assert col.collect([TASK], episodes=1, seed=100, out=out, progress=False, dagger=dagger)[TASK]["kept"] == 1
+        with h5py.File(out / TASK / "traj_100.h5") as f:
+            g = f["traj_100"]
+            runs.append((g["actions"][:], g["expert_actions"][:], g["segment"][:-1]))
+    (executed, labels, seg), (executed_b, labels_b, _) = runs
+    assert np.array_equal(executed, executed_b) and np.array_equal(labels, labels_b)
+    meta = tj.read_meta(tmp_path / "a" / TASK / "traj_100.json")["episodes"][0]
+    drove = np.abs(executed - labels).max(1) > 1e-6
+    assert meta["dagger"] == dict(policy_weights=load_base(ckpt)["weights_id"], beta=0.5, hold=4, skills=["NAV"],
+                                  policy_steps=int(drove.sum()))
+    assert 0 < drove.sum() < (seg == 0).sum() and not drove[seg != 0].any()  # PushBlock: 0 is its NAV segment
+    assert np.array_equal(load_episode(TASK, 100, tmp_path / "a" / TASK / "traj_100.json").actions, labels)
+    with pytest.raises(tj.TrajectoryError, match="DAgger"):
+        col.collect([TASK], episodes=2, seed=100, out=tmp_path / "a", progress=False,
+                    dagger=DAgger(str(ckpt), beta=0.25, hold=4, skills=("NAV",)))
+    col.collect([TASK], episodes=1, seed=100, out=tmp_path / "expert", progress=False,
+                dagger=DAgger(str(ckpt), beta=1.0))
+    with h5py.File(tmp_path / "expert" / TASK / "traj_100.h5") as f, h5py.File(demos[0] / TASK / "traj_100.h5") as d:
+        assert np.array_equal(f["traj_100/actions"][:], d["traj_100/actions"][:])
+    with pytest.raises(ValueError, match="beta"):
+        DAgger(str(ckpt), beta=1.5)
 
 
 def test_touch_demos_show_the_stop_they_end_with(tmp_path, monkeypatch):

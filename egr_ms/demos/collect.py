@@ -16,6 +16,9 @@ steps it executes open-loop), on the base during NAV segments and on the active 
 file's ``actions`` are what was executed (so ManiSkill's replay reproduces the episode) and ``expert_actions``
 the expert's clean command at every visited state, the label the loader trains on: the demonstrations then show
 how to come back from the drift a learned policy makes. The expert is closed-loop, so it corrects the drift itself.
+
+DAgger (``--dagger POLICY``, ``egr_ms.demos.dagger``): the drift is a trained policy's own, not noise. The policy
+executes its chunks for ``--dagger-beta``'s complement of the time, the expert labels every visited state.
 """
 
 from __future__ import annotations
@@ -31,9 +34,11 @@ import numpy as np
 import torch
 
 from egr_ms.demos import trajectory as tj
+from egr_ms.demos.dagger import DAgger, PolicyDriver
 from egr_ms.demos.noise import NO_NOISE, ActionNoise
 from egr_ms.env_options import add_env_option_argument, check_env_options, parse_env_options, recorded_env_options
 from egr_ms.fileio import remove_stale_temporaries, write_json
+from egr_ms.train.checkpoint import CheckpointError
 
 OBS_MODE = "rgb+segmentation"
 CONTROL_MODE = "pd_ee_delta_pos"
@@ -48,7 +53,7 @@ class NoiseInjector:
         self.draw = torch.zeros(6)  # the held draw: base (3), arm (3)
         self.t = 0
 
-    def __call__(self, action: torch.Tensor) -> torch.Tensor:
+    def __call__(self, action: torch.Tensor, obs: dict | None = None) -> torch.Tensor:
         from egr_ms import layout
         from egr_ms.envs.task_base import ARMS
 
@@ -146,9 +151,12 @@ def env_info(task_id: str, env_options: dict | None = None) -> dict:
                                 **check_env_options(env_options or {})))
 
 
-def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNoise = NO_NOISE) -> dict:
+def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNoise = NO_NOISE,
+                   dagger: DAgger | None = None, runner=None, weights: str | None = None) -> dict:
     """Run the task's expert for one seed with every sensor rendered; write the episode if it succeeded.
-    With an active ``noise`` the executed actions are perturbed and the expert's are kept as labels (DART).
+    With an active ``noise`` the executed actions are perturbed and the expert's are kept as labels (DART); with
+    ``dagger`` the ``runner`` (a ``PolicyRunner`` of the checkpoint whose weights hash is ``weights``) executes
+    some of them instead (DAgger, ``egr_ms.demos.dagger``), and the expert's are kept as labels.
 
     Returns ``success``, ``frames`` (observations written, 0 on failure) and ``seconds``.
     """
@@ -162,16 +170,18 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNo
     obs, info = fresh_reset(u, seed)  # the episode must not depend on what this worker ran before
     expert.reset()
     rec.frame(obs, info)
-    perturb = NoiseInjector(noise, u, seed) if noise.active else None
+    executor = (PolicyDriver(dagger, runner, u, seed) if dagger is not None
+                else NoiseInjector(noise, u, seed) if noise.active else None)
     horizon = env_info(task_id)["max_episode_steps"]
     options = u.env_options
+    last = dict(obs=obs)
 
     def expert_step(settling: bool = False) -> dict:
         label = expert.act()
-        action = perturb(label) if perturb else label
-        obs, reward, terminated, truncated, info = u.step(action)
-        rec.step(action, reward, terminated, truncated, info, label=label if perturb else None)
-        rec.frame(obs, info, settling)
+        action = executor(label, last["obs"]) if executor else label
+        last["obs"], reward, terminated, truncated, info = u.step(action)
+        rec.step(action, reward, terminated, truncated, info, label=label if executor else None)
+        rec.frame(last["obs"], info, settling)
         return info
 
     while len(rec.steps) < horizon and not bool(info["success"][0]):
@@ -185,14 +195,17 @@ def record_episode(env, task_id: str, seed: int, task_dir: Path, noise: ActionNo
                     instruction=u.instructions[0], language=type(u).language(), segments=rec.segments())
         if settle:
             meta["settle_steps"] = settle
-        if perturb:
+        if noise.active:
             meta["action_noise"] = asdict(noise)
+        if dagger is not None:
+            meta["dagger"] = dagger.record(weights) | dict(policy_steps=executor.policy_steps)
         tj.write_episode(task_dir, seed, rec.arrays(), meta, env_info(task_id, options))
     return dict(success=success, frames=len(rec.obs) if success else 0, seconds=time.perf_counter() - t0)
 
 
 # ---------------------------------------------------------------------------------------------------- workers
 _ENVS: dict = {}  # per process: (task id, env options) -> env (built on first use; a worker keeps its scenes)
+_RUNNERS: dict = {}  # per process: checkpoint path -> (PolicyRunner, weights hash), for DAgger
 
 
 def _worker_init() -> None:
@@ -204,14 +217,28 @@ def _worker_init() -> None:
     logging.getLogger("mani_skill").setLevel(logging.ERROR)
 
 
-def _run_job(job: tuple[str, int, str, ActionNoise, dict]) -> tuple[str, int, dict]:
+def _run_job(job: tuple[str, int, str, ActionNoise, dict, DAgger | None]) -> tuple[str, int, dict]:
     import gymnasium as gym
 
-    task_id, seed, out, noise, env_options = job
+    task_id, seed, out, noise, env_options, dagger = job
     key = (task_id, tuple(sorted(env_options.items())))
     if key not in _ENVS:
         _ENVS[key] = gym.make(task_id, obs_mode=OBS_MODE, control_mode=CONTROL_MODE, **env_options)
-    return task_id, seed, record_episode(_ENVS[key], task_id, seed, Path(out) / task_id, noise)
+    runner, weights = _policy(dagger.policy) if dagger is not None else (None, None)
+    return task_id, seed, record_episode(_ENVS[key], task_id, seed, Path(out) / task_id, noise, dagger, runner,
+                                         weights)
+
+
+def _policy(path: str) -> tuple[object, str]:
+    """The DAgger policy of this process (loaded once) and its weights hash."""
+    if path not in _RUNNERS:
+        from egr_ms.policy.runner import PolicyRunner
+        from egr_ms.train.base import weights_id
+        from egr_ms.train.checkpoint import load_checkpoint
+
+        ckpt = load_checkpoint(path)
+        _RUNNERS[path] = (PolicyRunner(ckpt), weights_id(ckpt["model"]))
+    return _RUNNERS[path]
 
 
 # ---------------------------------------------------------------------------------------------------- driver
@@ -225,8 +252,9 @@ class TaskProgress:
     failed: list[int]
 
     @classmethod
-    def scan(cls, out: Path, task_id: str, noise: ActionNoise = NO_NOISE, env_options: dict | None = None
-             ) -> TaskProgress:
+    def scan(cls, out: Path, task_id: str, noise: ActionNoise = NO_NOISE, env_options: dict | None = None,
+             dagger: dict | None = None) -> TaskProgress:
+        """``dagger``: the driver's record (``DAgger.record``) the folder's episodes must have, None: none."""
         task_dir = out / task_id
         task_dir.mkdir(parents=True, exist_ok=True)
         remove_stale_temporaries(task_dir)
@@ -248,6 +276,10 @@ class TaskProgress:
             if had != (asdict(noise) if noise.active else None):
                 raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json was collected with action noise {had}, this "
                                          f"run asks for {asdict(noise) if noise.active else None}: use another --out")
+            had = {k: v for k, v in (meta["episodes"][0].get("dagger") or {}).items() if k != "policy_steps"} or None
+            if had != dagger:
+                raise tj.TrajectoryError(f"{task_dir}/traj_{seed}.json was collected with DAgger {had}, this run "
+                                         f"asks for {dagger}: use another --out")
         failed_path = task_dir / "failed.json"
         failed = json.loads(failed_path.read_text())["seeds"] if failed_path.exists() else []
         return cls(task_id, task_dir, kept, sorted(set(failed) - set(kept)))
@@ -272,9 +304,11 @@ class TaskProgress:
 
 
 def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, num_workers: int = 1,
-            progress: bool = True, noise: ActionNoise = NO_NOISE, env_options: dict | None = None) -> dict[str, dict]:
+            progress: bool = True, noise: ActionNoise = NO_NOISE, env_options: dict | None = None,
+            dagger: DAgger | None = None) -> dict[str, dict]:
     """Collect ``episodes`` successful episodes per task from seeds ``seed, seed+1, ...`` into ``out``, in envs made
-    with ``env_options`` (``envs.base_env.ENV_OPTIONS``; recorded in each file's ``env_kwargs``).
+    with ``env_options`` (``envs.base_env.ENV_OPTIONS``; recorded in each file's ``env_kwargs``); with ``dagger``, a
+    policy drives some of the steps (``egr_ms.demos.dagger``).
 
     Resumes what is on disk. Returns per task: ``kept`` (episodes on disk in the seed range), ``failed``,
     ``frames`` (of the kept episodes), ``new_frames`` and ``seconds`` (of the episodes run now); and
@@ -286,7 +320,10 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
     max_attempts = 2 * episodes + 10  # a broken expert must not loop forever over seeds
     env_options = dict(env_options or {})
     check_env_options(env_options)  # a bad name or value fails before any worker starts
-    progress_by_task = {t: TaskProgress.scan(out, t, noise, env_options) for t in tasks}
+    if dagger is not None and noise.active:
+        raise ValueError("DAgger and DART noise are two ways to leave the expert's path: ask for one of them")
+    driver = dagger.record(check_dagger_policy(dagger.policy)) if dagger is not None else None
+    progress_by_task = {t: TaskProgress.scan(out, t, noise, env_options, driver) for t in tasks}
     stats = {t: dict(new_frames=0, seconds=0.0) for t in tasks}
     pool = mp.get_context("spawn").Pool(num_workers, initializer=_worker_init) if num_workers > 1 else None
     if pool is None:
@@ -296,7 +333,7 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
         total = sum(max(0, episodes - sum(1 for s in p.kept if s >= seed)) for p in progress_by_task.values())
         bar = progress_bar(total=total, desc="collect", unit="ep", disable=not progress)
         while True:
-            jobs = [(t, s, str(out), noise, env_options) for t, p in progress_by_task.items()
+            jobs = [(t, s, str(out), noise, env_options, dagger) for t, p in progress_by_task.items()
                     for s in p.next_seeds(seed, episodes, max_attempts)]
             if not jobs:
                 break
@@ -322,6 +359,18 @@ def collect(tasks: list[str], episodes: int, seed: int, out: str | os.PathLike, 
                           new_frames=stats[t]["new_frames"], seconds=stats[t]["seconds"])
     summary["_wall_seconds"] = wall
     return summary
+
+
+def check_dagger_policy(path: str) -> str:
+    """The weights hash of the DAgger policy at ``path``; a clear error where it is no policy of these sensors."""
+    from egr_ms import layout
+    from egr_ms.train.base import load_base
+
+    ckpt = load_base(path)  # refuses what holds no policy weights
+    missing = [s for s in ckpt["policy_config"]["sensors"] if s not in layout.SENSORS]
+    if missing:
+        raise tj.TrajectoryError(f"the DAgger policy {path} reads sensors {missing} the robot does not have")
+    return ckpt["weights_id"]
 
 
 def _episode_frames(task_dir: Path, seed: int) -> int:
@@ -365,6 +414,13 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--noise-base", type=float, default=0.0, help="DART: std of the base command's noise (NAV)")
     parser.add_argument("--noise-arm", type=float, default=0.0, help="DART: std of the active arm's noise (MAN)")
     parser.add_argument("--noise-hold", type=int, default=ActionNoise.hold, help="DART: steps a noise draw is held")
+    parser.add_argument("--dagger", metavar="POLICY", default=None,
+                        help="DAgger: this checkpoint drives part of each episode, the expert labels it")
+    parser.add_argument("--dagger-beta", type=float, default=DAgger.beta,
+                        help="DAgger: probability that the expert drives the next --dagger-hold steps")
+    parser.add_argument("--dagger-hold", type=int, default=DAgger.hold, help="DAgger: control steps per coin")
+    parser.add_argument("--dagger-skills", default=",".join(DAgger.skills),
+                        help="DAgger: the segments' skills where the policy may drive (NAV,MAN)")
     add_env_option_argument(parser)
     args = parser.parse_args(argv)
     try:
@@ -376,12 +432,14 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         noise = ActionNoise(args.noise_base, args.noise_arm, args.noise_hold)
         env_options = parse_env_options(args.env_option)
+        dagger = None if args.dagger is None else DAgger(args.dagger, args.dagger_beta, args.dagger_hold,
+                                                         tuple(s for s in args.dagger_skills.split(",") if s))
     except ValueError as e:
         parser.error(str(e))
     try:
         summary = collect(tasks, args.episodes, args.seed, args.out, args.num_workers, noise=noise,
-                          env_options=env_options)
-    except tj.TrajectoryError as e:
+                          env_options=env_options, dagger=dagger)
+    except (tj.TrajectoryError, CheckpointError, ValueError) as e:
         parser.exit(2, f"error: {e}\n")
     print_summary(summary)
     return summary

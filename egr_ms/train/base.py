@@ -32,7 +32,8 @@ PUBLISHED = PACKAGE / "bases"  # committed bases, one per profile: <profile>.pt 
 
 # The code a base's weights depend on, relative to the package: what renders and scripts the demonstrations and
 # what trains on them. Evaluation, reports and the interop tools are left out (changing them changes no weight)
-SOURCES = ("envs", "env_options.py", "demos/collect.py", "demos/trajectory.py", "demos/experts", "demos/dataset.py",
+SOURCES = ("envs", "env_options.py", "demos/collect.py", "demos/dagger.py", "demos/trajectory.py", "demos/experts",
+           "demos/dataset.py",
            "policy/config.py", "policy/model.py", "policy/normalize.py", "policy/objective.py", "policy/methods.py",
            "layout.py", "sensors.py", "evidence.py", "train/trainer.py")
 
