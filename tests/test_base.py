@@ -92,6 +92,33 @@ def test_a_base_of_other_code_or_recipe_is_refused_and_the_pipeline_rebuilds_it(
     assert load_checkpoint(built)["provenance"]["sources"] == "0123456789abcdef"
 
 
+def test_a_base_of_changed_code_is_published_again_only_with_its_attestation(tmp_path, pretrain_demos,
+                                                                            monkeypatch, capsys):
+    """``publish_base --attest WHY``: a base whose only difference is the source hash takes this checkout's and
+    keeps the old one with the evidence; a base of another recipe is still refused."""
+    from egr_ms.train import publish_base
+
+    out = _run_folder(tmp_path, "run", pretrain_demos)
+    pipeline.stage_pretrain(out, PROFILE)
+    built = out / "base" / "policy.pt"
+    old = load_checkpoint(built)["provenance"]["sources"]
+    monkeypatch.setattr(base, "source_hash", lambda *a, **k: "0123456789abcdef")
+    monkeypatch.setattr(publish_base, "get_profile", lambda name: PROFILE)
+    with pytest.raises(SystemExit):  # without the attestation: refused, naming the hash
+        publish_base.main([str(built)])
+    assert "sources:" in capsys.readouterr().err
+    publish_base.main([str(built), "--attest", "demos byte-identical"])
+    published = load_checkpoint(base.published_path(PROFILE.name))
+    assert published["provenance"]["sources"] == "0123456789abcdef"
+    assert published["provenance"]["attested"]["built_from_sources"] == old
+    assert published["provenance"]["attested"]["why"] == "demos byte-identical"
+    base.check_provenance(base.published_path(PROFILE.name), PROFILE)  # now this checkout's
+    assert all(torch.equal(published["model"][k], load_checkpoint(built)["model"][k]) for k in published["model"])
+    longer = replace(PROFILE, pretrain=replace(PROFILE.pretrain, train=replace(BASE_RECIPE, steps=8)))
+    with pytest.raises(CheckpointError, match=r"only a source hash.*recipe\.steps: 6 -> 8"):
+        base.attested(load_checkpoint(built), longer, "no")
+
+
 def test_fine_tuning_starts_from_the_base_and_resume_refuses_another(tmp_path, pretrain_demos):
     ft_data, press = tmp_path / "ft_data", tmp_path / "press"  # one task each (the base's own demos, for speed)
     shutil.copytree(pretrain_demos / "EGR-PushBlock-v0", ft_data / "EGR-PushBlock-v0")

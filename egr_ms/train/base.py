@@ -196,15 +196,39 @@ def usable_base(profile, candidates: list[Path]) -> tuple[Path | None, list[str]
     return None, why
 
 
-def publish_base(path: str | os.PathLike, profile_name: str, dest: Path = PUBLISHED) -> Path:
+def attested(ckpt: dict, profile, why: str) -> dict:
+    """The provenance of the base ``ckpt`` attested as this checkout's: for a base whose recorded source hash is
+    another checkout's while the code computes the same (``why``: the evidence, e.g. byte-identical demos or
+    identical smoke weights before and after). It takes this checkout's hash and keeps the one it was built from
+    under ``attested`` (a chain of earlier attestations under ``previous``); any other difference (recipe, data)
+    is still refused."""
+    recorded, expected = dict(ckpt.get("provenance") or {}), provenance(profile)
+    if not recorded:
+        raise CheckpointError("the base records no provenance to attest")
+    other = [line for line in provenance_diff(recorded, expected) if not line.startswith("sources:")]
+    if other:
+        raise CheckpointError(f"only a source hash can be attested; the base also differs in: {'; '.join(other)}")
+    if recorded["sources"] != expected["sources"]:
+        earlier = recorded.get("attested")
+        recorded["attested"] = dict(built_from_sources=recorded["sources"], why=why, commit=git_commit(),
+                                    **({"previous": earlier} if earlier else {}))
+        recorded["sources"] = expected["sources"]
+    return recorded
+
+
+def publish_base(path: str | os.PathLike, profile_name: str, dest: Path = PUBLISHED,
+                 record: dict | None = None) -> Path:
     """Copy the base at ``path`` (weights, normalisers, tokenizer, provenance; no optimizer) to
-    ``dest/<profile>.pt``, with its provenance readable as ``<profile>.json``."""
+    ``dest/<profile>.pt``, with its provenance readable as ``<profile>.json``; ``record`` replaces the recorded
+    provenance (``attested``)."""
     import json
 
     from egr_ms.fileio import write_json
     from egr_ms.train.checkpoint import save_checkpoint
 
     ckpt = load_base(path)
+    if record is not None:
+        ckpt["provenance"] = record
     ckpt.pop("optimizer", None)
     ckpt.pop("format", None)
     out = save_checkpoint(dest / f"{profile_name}.pt", **ckpt)
