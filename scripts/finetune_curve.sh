@@ -31,6 +31,7 @@ point() {  # $1 method, $2 steps
             $([ -f "$run/checkpoint.pt" ] && echo --resume) > "$run/train.log" 2>&1
     fi
     [ -f "$ev/done.json" ] || [ -f "$ev/done" ] && return 0
+    mkdir -p "$(dirname "$ev")"  # the log sits beside the evaluation folder
     OMP_NUM_THREADS=1 $PY -m egr_ms.eval --ckpt "$1=$run/policy.pt" --suite all --regime Clean --trials 2 \
         --num-envs 1 --vector sync --benchmark "$RUN/benchmark" --train-data "$RUN/demos/train" --out "$ev" \
         --threads 1 --no-report --quiet > "$ev.log" 2>&1 && touch "$ev/done"
