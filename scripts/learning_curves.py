@@ -7,10 +7,10 @@ Usage:
         --curve "recovery data" plain=runs/diag/eval_a dart=runs/diag/eval_b
 
 Each point is one evaluation folder (``python -m egr_ms.eval --regime Clean``): its Suite 2 Clean records, pooled
-over segments and trials, and where the folder has Suite 1 Clean records with a constant baseline, the segments whose
-``mse_full`` is below ``mse_const``. Numeric x values draw lines, others bars. Writes ``OUT/<curve>.png`` (NAV, MAN
-approach, MAN in contact and touch success with Wilson 95% intervals; NAV median closest distance; Suite 1 segments
-below the constant) and ``OUT/curves.md``.
+over segments and trials (``--trials N``: each segment's first N only), and where the folder has Suite 1 Clean
+records with a constant baseline, the segments whose ``mse_full`` is below ``mse_const``. Numeric x values draw
+lines, others bars. Writes ``OUT/<curve>.png`` (NAV, MAN approach, MAN in contact and touch success with Wilson 95%
+intervals; NAV median closest distance; Suite 1 segments below the constant) and ``OUT/curves.md``.
 """
 
 from __future__ import annotations
@@ -28,9 +28,11 @@ from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
 GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
 
 
-def point(folder: Path) -> dict:
-    """Pooled Clean success per group (successes, trials) and the NAV median closest distance of one folder."""
-    recs = [r for r in read_jsonl(folder / SUITE2_FILE) if r["regime"] == CLEAN]
+def point(folder: Path, trials: int | None = None) -> dict:
+    """Pooled Clean success per group (successes, trials) and the NAV median closest distance of one folder
+    (``trials``: only each segment's first ``trials`` trials, so folders topped up with more compare alike)."""
+    recs = [r for r in read_jsonl(folder / SUITE2_FILE)
+            if r["regime"] == CLEAN and (trials is None or r["trial"] < trials)]
     if not recs:
         raise SystemExit(f"error: {folder / SUITE2_FILE} has no {CLEAN} records")
     out = {}
@@ -98,6 +100,7 @@ def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--curve", nargs="+", action="append", required=True, metavar=("NAME", "X=DIR"))
     p.add_argument("--out", required=True)
+    p.add_argument("--trials", type=int, default=None, help="pool only the first N trials of each segment")
     args = p.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -107,7 +110,7 @@ def main(argv: list[str] | None = None) -> None:
         if not specs or any("=" not in s for s in specs):
             p.error(f"--curve {name!r}: give points as X=DIR")
         xs, folders = zip(*(s.split("=", 1) for s in specs), strict=True)
-        points = [point(Path(f)) for f in folders]
+        points = [point(Path(f), args.trials) for f in folders]
         plot(name, list(xs), points, out / f"{name.replace(' ', '_')}.png")
         for x, f, pt in zip(xs, folders, points, strict=True):
             rows.append({"curve": name, "x": x, **{f"{g} SR": tables.format_fraction(*pt[g]) for g in GROUPS},
