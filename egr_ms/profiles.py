@@ -141,7 +141,8 @@ CPU_TRAIN = TrainConfig(steps=5_000, batch_size=32, lr=1e-3, warmup_steps=100, n
 # (results/base/README.md, "Vanilla fine-tuned from the base")
 CPU_FINETUNE = replace(CPU_TRAIN, steps=1_200, lr=3e-4, warmup_steps=50)
 # The base: the from-scratch recipe (CPU_TRAIN) on 60 demos per task (3x the fine-tuning set), 8,000 steps (about an
-# hour on 2 cores; results/base/README.md, "The base's curve of steps": MAN has flattened by then, NAV still rises)
+# hour on 2 cores). From the curve of base steps (results/base/README.md): MAN has flattened by 6,000 and NAV by
+# 8,000 (44% at 8,000 and 39% at 12,000, 180 trials each); no recovery data (DART hurt, one DAgger round did not help)
 CPU_PRETRAIN = PretrainConfig(episodes=60, seed=20_000, train=replace(CPU_TRAIN, steps=8_000))
 
 SMOKE_TRAIN = replace(CPU_TRAIN, steps=40, batch_size=8, warmup_steps=4, ckpt_every=20, num_workers=0)
