@@ -30,7 +30,7 @@ from pathlib import Path
 
 from egr_ms import pipeline
 from egr_ms.choices import check_choice
-from egr_ms.profiles import STUDY_METHODS, get_profile
+from egr_ms.profiles import RUNNABLE_METHODS, get_profile
 
 SHARED_STAGES = list(pipeline.STAGES)[:list(pipeline.STAGES).index("train")]  # before the first per-run stage
 SHARD_STAGES = ["train", "eval", "probe", "report"]
@@ -96,7 +96,8 @@ def main(argv: list[str] | None = None) -> dict:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--profile", default="quick")
     parser.add_argument("--train-seeds", required=True, help="training seeds of the shards: 0-4, or 0,2,5")
-    parser.add_argument("--methods", default=None, help="study methods of every shard (default: the profile's)")
+    parser.add_argument("--methods", default=None,
+                        help="methods of every shard, any registered method or variant (default: the profile's)")
     parser.add_argument("--executor", default="local", help="slurm, or local (submitit's, on this machine)")
     parser.add_argument("--out", default=None, help="the shared run folder (default runs/<profile>)")
     parser.add_argument("--results", default=None, help="where the last job publishes (default results/<profile>)")
@@ -109,7 +110,7 @@ def main(argv: list[str] | None = None) -> dict:
         kind = check_choice("executor", args.executor, EXECUTORS)
         seeds = parse_seeds(args.train_seeds)
         profile = get_profile(args.profile)
-        methods = [check_choice("study method", m.strip(), STUDY_METHODS) for m in args.methods.split(",")] \
+        methods = [check_choice("method", m.strip(), RUNNABLE_METHODS) for m in args.methods.split(",")] \
             if args.methods else None
     except ValueError as e:
         parser.error(str(e))

@@ -59,7 +59,7 @@ from pathlib import Path
 from egr_ms.choices import check_choice
 from egr_ms.fileio import file_lock, write_json
 from egr_ms.policy.methods import step_cost
-from egr_ms.profiles import STUDY_METHODS, Profile, get_profile
+from egr_ms.profiles import RUNNABLE_METHODS, STUDY_METHODS, Profile, get_profile
 from egr_ms.publish import PROGRESS_FILE, RUN_FOLDERS, PublishConflict, publish
 
 
@@ -127,6 +127,7 @@ def stage_pretrain(out: Path, profile: Profile, rebuild: bool = False) -> Path:
     from egr_ms.demos.collect import collect, print_summary
     from egr_ms.envs import TASK_IDS
     from egr_ms.train import base
+    from egr_ms.train.threads import all_threads
     from egr_ms.train.trainer import train
 
     built = out / "base" / "policy.pt"
@@ -150,7 +151,8 @@ def stage_pretrain(out: Path, profile: Profile, rebuild: bool = False) -> Path:
         cfg = profile.pretrain.train
         # eight snapshots on the way (base/policy_step<N>.pt): the curve of base steps against success
         train(cfg, data, out / "base", resume=(out / "base" / "checkpoint.pt").exists(),
-              provenance=base.build_provenance(profile, cfg, data), keep_every=max(1, cfg.steps // 8))
+              provenance=base.build_provenance(profile, cfg, data), keep_every=max(1, cfg.steps // 8),
+              threads=profile.pretrain.threads or all_threads())
         found = built
     ckpt = base.check_provenance(found, profile)
     source = "published" if found == base.published_path(profile.name) else "built"
@@ -275,7 +277,7 @@ def _train_job(out: Path, profile: Profile) -> tuple[Command, Finish]:
                 raise RuntimeError(f"{run_dir}/policy.pt was fine-tuned from base {had}, this run folder's base is "
                                    f"{base['weights']} ({base['path']}): move the run away to fine-tune it again")
             return None
-        argv = ["-m", "egr_ms.train", *STUDY_METHODS[profile.runs[name]], "--profile", profile.name,
+        argv = ["-m", "egr_ms.train", *RUNNABLE_METHODS[profile.runs[name]], "--profile", profile.name,
                 "--init", base["path"], "--seed", str(profile.train.seed), "--data", str(out / "demos" / "train"),
                 "--out", str(run_dir)]
         return argv + ["--resume"] if (run_dir / "checkpoint.pt").exists() else argv
@@ -449,7 +451,7 @@ def _record_profile(path: Path, profile: Profile) -> None:
         if {k: v for k, v in then.items() if k != "methods"} == {k: v for k, v in json.loads(json.dumps(now)).items()
                                                                  if k != "methods"}:
             union = set(then["methods"] or STUDY_METHODS) | set(profile.methods or STUDY_METHODS)
-            now["methods"] = [m for m in STUDY_METHODS if m in union]
+            now["methods"] = [m for m in RUNNABLE_METHODS if m in union]
     write_json(path, now)
 
 
@@ -468,8 +470,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="training seed K of this shard: every run trains with seed K, in train/<method>_seed<K> "
                              "(K = 0: train/<method>); the demos and benchmark are the same for every seed")
     parser.add_argument("--methods", default=None,
-                        help="comma-separated study methods of this run (default: the profile's; quick: the "
-                             "paper's three)")
+                        help="comma-separated methods of this run, any registered method or variant (default: "
+                             "the profile's; quick: the paper's three; egr_x10: EGR at 10x the paper's lambdas)")
     parser.add_argument("--quiet", action="store_true",
                         help="no progress bars (for logs): a line as each stage and run starts and ends")
     args = parser.parse_args(argv)
@@ -510,7 +512,14 @@ def main(argv: list[str] | None = None) -> dict:
             try:
                 print(f"published {len(publish(out, results, force=args.force))} files to {results}")
             except PublishConflict as e:
-                parser.exit(2, f"error: {e}\n")
+                if args.results or chosen is not None:  # a study's publish, asked for: it must not pass silently
+                    parser.exit(2, f"error: {e}\n")
+                # the main job in a clone: the committed results are the project's study, made on another machine
+                # or commit; this run's own results are complete in its run folder and stay there
+                summary[name] = ("skipped (published differ)", 0.0, results)
+                print(f"note: this run is not published into {results}, which holds the project's published "
+                      f"study: {e}\nthis run's results are complete in {out} (report: {out / 'report'}); "
+                      f"--stages publish --results DIR publishes them into a folder of your own", flush=True)
             continue
         if not due(name):
             targets = [out / f for f in outputs(profile)]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field, replace
 from egr_ms.choices import check_choice
 from egr_ms.demos.noise import ActionNoise
 from egr_ms.policy.config import PolicyConfig
-from egr_ms.policy.methods import PAPER_METHODS, study_flags
+from egr_ms.policy.methods import PAPER_METHODS, runnable_flags, study_flags
 from egr_ms.train.trainer import TrainConfig
 
 
@@ -46,6 +46,10 @@ class PretrainConfig:
     seed: int = 20_000  # pretraining demos use seeds seed, seed + 1, ...: apart from the fine-tuning and eval seeds
     noise: ActionNoise = field(default_factory=ActionNoise)  # DART recovery data (egr_ms.demos.collect); none
     train: TrainConfig = field(default_factory=lambda: TrainConfig(lr=1e-3))  # from random weights (CPU_TRAIN)
+    # torch threads of the build, fixed for all of it (None: threads.all_threads, every usable core). Not the
+    # default share, which rebalances as other runs start and end: the thread count splits the sums and so changes
+    # their rounding (a smoke base built beside another build differed from step 10's grad norm on)
+    threads: int | None = None
 
     def __post_init__(self):
         if self.train.method != "vanilla":
@@ -70,6 +74,8 @@ class EvalConfig:
 # The policies the study trains: name -> ``python -m egr_ms.train`` flags, from the method registry (the paper's
 # three, then the two ablations a reviewer asks for: is EGR just augmentation? does the evidence matter?)
 STUDY_METHODS: dict[str, tuple[str, ...]] = study_flags()
+# what ``--methods`` may name: every registered method and variant (``egr_x10``: EGR at 10x the paper's lambdas)
+RUNNABLE_METHODS: dict[str, tuple[str, ...]] = runnable_flags()
 
 
 @dataclass(frozen=True)
@@ -85,7 +91,7 @@ class Profile:
 
     def __post_init__(self):
         for m in self.methods:
-            check_choice("study method", m, STUDY_METHODS)
+            check_choice("method", m, RUNNABLE_METHODS)
         d, seeds = self.demos, self.pretrain.seeds
         finetune = range(d.train_seed, d.train_seed + 2 * d.train_episodes + 10)
         if max(seeds.start, finetune.start) < min(seeds.stop, finetune.stop) or seeds.stop > d.eval_seed:
@@ -119,7 +125,7 @@ class Profile:
         ['egr', 'egr_contact']
         """
         names = set(names)
-        return [self.run_name(m) for m in STUDY_METHODS if self.run_name(m) in names]
+        return [self.run_name(m) for m in RUNNABLE_METHODS if self.run_name(m) in names]
 
 
 # From scratch on a 2-core CPU (the paper fine-tunes LoRA adapters of a pretrained pi0.5 on 2 B200s): a 1.2 M

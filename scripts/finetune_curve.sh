@@ -13,7 +13,7 @@ RUN=${1:-runs/quick} OUT=${2:-results/base/finetune} SEED=${4:-0}
 POINTS=${3:-"vanilla:600 vanilla:1200 vanilla:2400 egr:600 egr:1200"}
 PY=.venv/bin/python
 PROFILE_STEPS=$($PY -c "from egr_ms.profiles import get_profile; print(get_profile('quick').train.steps)")
-flags() { $PY -c "import sys; from egr_ms.profiles import STUDY_METHODS; print(' '.join(STUDY_METHODS[sys.argv[1]]))" "$1"; }
+flags() { $PY -c "import sys; from egr_ms.profiles import RUNNABLE_METHODS; print(' '.join(RUNNABLE_METHODS[sys.argv[1]]))" "$1"; }
 folder() {  # $1 method, $2 steps: the run's folder and its evaluation folder
     if [ "$2" = "$PROFILE_STEPS" ] && [ "$SEED" = 0 ]; then
         echo "$RUN/train/$1 $RUN/eval/$1"

@@ -65,6 +65,47 @@ def test_a_base_built_twice_has_identical_weights_and_records_its_provenance(tmp
     assert prov["recipe"]["steps"] == 6 and "num_workers" not in prov["recipe"] and prov["sources"]
 
 
+def test_a_base_keeps_one_thread_count_whatever_runs_beside_it(tmp_path, pretrain_demos, monkeypatch):
+    """The default share of the cores rebalances as other runs come and go, and the thread count changes the sums'
+    rounding (a smoke base: 1 thread af50601a, 2 threads af7f001f, rebalanced between them ecc4240d): a base's build
+    takes every usable core (OMP_NUM_THREADS caps it), or ``PretrainConfig.threads``, with another run's claim in
+    the registry too, and the training CLI's --pretrain does the same."""
+    import os
+
+    from egr_ms import profiles
+    from egr_ms.train import __main__ as train_cli
+    from egr_ms.train import threads
+
+    class Stop(Exception):
+        pass
+
+    asked = []
+
+    def fake_train(*args, threads=None, **kwargs):
+        asked.append(threads)
+        raise Stop
+
+    monkeypatch.setattr(trainer, "train", fake_train)
+    threads.REGISTRY.mkdir(parents=True, exist_ok=True)
+    (threads.REGISTRY / f"{os.getppid()}.json").write_text('{"threads": 1}')  # a live run holding a core
+    monkeypatch.setattr(threads, "usable_cores", lambda: 4)
+    out = _run_folder(tmp_path, "run", pretrain_demos)
+    for cap, fixed, want in ((None, None, 4), ("3", None, 3), (None, 2, 2)):
+        if cap:
+            monkeypatch.setenv("OMP_NUM_THREADS", cap)
+        else:
+            monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+        profile = replace(PROFILE, pretrain=replace(PROFILE.pretrain, threads=fixed))
+        with pytest.raises(Stop):
+            pipeline.stage_pretrain(out, profile)
+        assert asked[-1] == want
+        assert fixed or threads.choose_threads()[0] < want  # the default share: half the cores, beside the claim
+    monkeypatch.setattr(profiles, "get_profile", lambda name: PROFILE)
+    with pytest.raises(Stop):
+        train_cli.main(["--pretrain", "--data", str(pretrain_demos), "--out", str(tmp_path / "cli")])
+    assert asked[-1] == 4
+
+
 def test_a_base_of_other_code_or_recipe_is_refused_and_the_pipeline_rebuilds_it(tmp_path, pretrain_demos,
                                                                                  monkeypatch, capsys):
     out = _run_folder(tmp_path, "run", pretrain_demos)

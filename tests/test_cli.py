@@ -62,6 +62,17 @@ def test_pipeline_skips_stages_whose_outputs_exist_and_publishes_the_small_files
     pipeline.main(["--out", str(out), "--results", str(results), "--stages", "publish", "--force"])
     assert not (results / "train" / "egr" / "metrics.csv").exists() and (results / "NOTES.md").exists()
     assert (results / "report" / "study.md").exists()
+    # the main job in a clone, whose committed results/quick/ holds the project's study with other records: it
+    # finishes with its summary, and says where its own results are; nothing published changes
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "results" / "quick" / "eval" / "egr").mkdir(parents=True)
+    (tmp_path / "results" / "quick" / "eval" / "egr" / "done.json").write_text('{"commit": "theirs"}')
+    summary = pipeline.main(["--out", str(out)])
+    assert summary["publish"][0] == "skipped (published differ)"
+    text = capsys.readouterr().out
+    assert "this run is not published into results/quick" in text and "eval/egr/done.json (differs)" in text
+    assert f"results are complete in {out}" in text
+    assert (tmp_path / "results" / "quick" / "eval" / "egr" / "done.json").read_text() == '{"commit": "theirs"}'
 
 
 def test_the_three_user_commands_chain_with_their_default_folders(tmp_path):

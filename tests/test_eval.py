@@ -561,3 +561,54 @@ def test_report_names_a_run_that_lacks_segments_others_have(tmp_path, caplog):
     assert "vanilla seed 1 lacks 2 of 6 segments of Suite 2, NAV / Clean" in caplog.text
     assert [r for r in rows if r[:3] == ["NAV / Clean", "EGR vs vanilla", "2 / 2"]][0][3] == "4"  # n_seg over seeds
     assert report.incomplete_runs([r for r in recs if r["method"] == "egr"], "2") == []
+
+
+def test_study_shows_each_seeds_competence_against_the_targets(tmp_path):
+    """Two vanilla seeds: NAV 1 and 3 successes of 4 trials, MAN approach 2 of 4 in both, Suite 1 below the constant
+    on 1 and 2 of 2 segments: pooled per seed, the spread between them, and the targets' row."""
+    s2 = [dict(suite=2, ckpt_id=f"v{k}", ckpt=f"v{k}.pt", method="vanilla", train_seed=k, segment=f"{kind}{i}",
+               kind=kind.upper(), phase=phase, regime="Clean", trial=t, success=t < won, ec=None, dist=0.1)
+          for k, nav in ((0, (1, 0)), (1, (2, 1)))
+          for kind, phase, wins in (("nav", None, nav), ("man", "approach", (1, 1)))
+          for i, won in enumerate(wins) for t in range(2)]
+    s1 = [dict(suite=1, ckpt_id=f"v{k}", ckpt=f"v{k}.pt", method="vanilla", train_seed=k, segment=f"nav{i}",
+               kind="NAV", regime="Clean", mse_full=0.01, mse_const=0.02 if i < below else 0.005, mse_corrupt=0.01)
+          for k, below in ((0, 1), (1, 2)) for i in range(2)]
+    (tmp_path / "v").mkdir()
+    for name, recs in (("suite1.jsonl", s1), ("suite2.jsonl", s2)):
+        (tmp_path / "v" / name).write_text("".join(json.dumps(r) + "\n" for r in recs))
+    from egr_ms.analysis.study import study_markdown
+
+    md = study_markdown([tmp_path / "v"])
+    section = md[md.index("## Competence per training seed"):md.index("## The paper's claims")]
+    rows = _md_rows(section)
+    assert rows[0] == ["Method", "seed", "NAV", "MAN approach", "MAN in contact", "touch", "Suite 1 < const"]
+    assert rows[1] == ["vanilla", "0", "1/4 (25%)", "2/4 (50%)", "n/a", "n/a", "1/2 (50%)"]
+    assert rows[2] == ["vanilla", "1", "3/4 (75%)", "2/4 (50%)", "n/a", "n/a", "2/2 (100%)"]
+    assert rows[3] == ["vanilla", "spread", "50 points", "0 points", "n/a", "n/a", "50 points"]
+    assert rows[4][:4] == ["target (vanilla)", "", ">= 50%", ">= 50%"] and rows[4][-1] == ">= 80%"
+
+
+def test_study_puts_the_spread_between_seeds_beside_the_difference_between_methods(tmp_path):
+    """MAN NoUseless, 4 segments of 2 trials: vanilla's seeds at 25% and 75% (spread 50), EGR's at 50% and 62.5%:
+    EGR - vanilla is +6.2 points, below the seeds' 50, so the seeds decide; in Clean both EGR seeds win every trial
+    and vanilla's none: +100 points against a spread of 0, the methods decide."""
+    wins = {("vanilla", 0): [1, 0, 1, 0], ("vanilla", 1): [2, 2, 1, 1], ("egr", 0): [1, 1, 1, 1],
+            ("egr", 1): [2, 1, 1, 1]}
+    recs = []
+    for (m, k), won in wins.items():
+        recs += [dict(suite=2, ckpt_id=f"{m}{k}", ckpt=f"{m}{k}.pt", method=m, train_seed=k, segment=f"man{i}",
+                      kind="MAN", regime=regime, trial=t, success=(t < w) if regime == "NoUseless" else m == "egr",
+                      ec=None, dist=0.1)
+                 for regime in ("Clean", "NoUseless") for i, w in enumerate(won) for t in range(2)]
+    (tmp_path / "r").mkdir()
+    (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    from egr_ms.analysis.study import study_markdown
+
+    md = study_markdown([tmp_path / "r"])
+    rows = {r[0]: r for r in _md_rows(md[md.index("## Seeds against methods"):])}
+    assert rows["Condition"] == ["Condition", "n_seg", "vanilla", "egr", "widest seed spread", "EGR - vanilla",
+                                 "EGR - moddrop", "decides"]
+    assert rows["MAN / NoUseless"] == ["MAN / NoUseless", "4", "50.0 [25, 75]", "56.2 [50, 62]", "50.0", "+6.2", "—",
+                                       "seeds"]
+    assert rows["MAN / Clean"][4:] == ["0.0", "+100.0", "—", "methods"]

@@ -43,7 +43,7 @@ def test_slurm_submits_shared_then_shards_then_report_with_dependencies(tmp_path
 def test_the_launcher_names_bad_input(capsys):
     for argv, message in ((["--train-seeds", "3-1"], "'3-1' is not a seed K or a range K-L"),
                           (["--train-seeds", "0", "--executor", "slurmm"], "unknown executor 'slurmm'"),
-                          (["--train-seeds", "0", "--methods", "egrr"], "unknown study method 'egrr'")):
+                          (["--train-seeds", "0", "--methods", "egrr"], "unknown method 'egrr'")):
         with pytest.raises(SystemExit):
             launch.main(argv)
         assert message in capsys.readouterr().err

@@ -4,6 +4,7 @@ head camera) through Suite 1, Suite 2 and ``python -m egr_ms.eval --import``, an
 registry and ``python -m egr_ms.train``'s flags."""
 
 import sys
+from dataclasses import replace
 from itertools import pairwise
 
 import pytest
@@ -244,14 +245,19 @@ def test_a_regime_registered_outside_the_package_runs_on_the_shipped_benchmark_f
 
 # ------------------------------------------------------------------ a method
 def test_every_registered_method_resolves_and_its_flags_train_it_under_its_name():
-    from egr_ms.profiles import STUDY_METHODS
+    from egr_ms.profiles import PROFILES, RUNNABLE_METHODS, STUDY_METHODS
     from egr_ms.train.__main__ import parse_config
 
     assert list(STUDY_METHODS) == ["vanilla", "moddrop", "egr", "augment", "egr_uniform", "egr_contact"]  # the runs
+    assert list(RUNNABLE_METHODS) == [*STUDY_METHODS, "egr_x10"]  # on request only
     assert methods.method_order(STUDY_METHODS) == ["vanilla", "moddrop", "augment", "egr_uniform", "egr_contact",
                                                    "egr"]
     assert methods.step_cost("egr_contact") == methods.step_cost("egr") > methods.step_cost("vanilla") == 1.0
-    for name, flags in STUDY_METHODS.items():
+    assert replace(PROFILES["quick"], methods=("egr_x10",), train=replace(
+        PROFILES["quick"].train, seed=3)).runs == {"egr_x10_seed3": "egr_x10"}
+    with pytest.raises(ValueError, match="unknown method 'egr_x100'"):
+        replace(PROFILES["quick"], methods=("egr_x100",))
+    for name, flags in RUNNABLE_METHODS.items():
         m = methods.get_method(name)
         assert callable(methods.get_method(m.trains or name).resolve_loss())
         _, cfg, _, out = parse_config([*flags, "--profile", "smoke"])
@@ -263,6 +269,8 @@ def test_every_registered_method_resolves_and_its_flags_train_it_under_its_name(
             gating, gate = dict(egr_uniform=("uniform", "evidence"), egr_contact=("evidence", "contact")).get(
                 name, ("evidence", "evidence"))
             assert (cfg.method_config.gating, cfg.method_config.gate) == (gating, gate), name
+            lambdas = (2.0, 1.0) if name == "egr_x10" else (0.2, 0.1)  # the paper's, or ten times them
+            assert (cfg.method_config.lambda_inv, cfg.method_config.lambda_suff) == lambdas, name
 
 
 @pytest.fixture

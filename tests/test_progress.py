@@ -111,7 +111,7 @@ def test_a_seed_shard_trains_and_evaluates_its_own_runs(tmp_path, monkeypatch):
     assert ev[ev.index("--out") + 1] == str(tmp_path / "eval" / "egr_seed2")
     assert (tmp_path / "eval" / "egr_seed2" / "done.json").exists()
     assert list(smoke.runs) == list(STUDY_METHODS)  # seed 0: the plain method names
-    with pytest.raises(ValueError, match="unknown study method"):
+    with pytest.raises(ValueError, match="unknown method"):
         replace(smoke, methods=("vanila",))
 
 
@@ -120,7 +120,7 @@ def test_pipeline_refuses_a_negative_seed_and_unknown_methods(tmp_path, capsys):
         with pytest.raises(SystemExit):
             pipeline.main(["--out", str(tmp_path), "--stages", "publish", *flags])
     err = capsys.readouterr().err
-    assert "--train-seed must be >= 0" in err and "unknown study method 'nope'" in err
+    assert "--train-seed must be >= 0" in err and "unknown method 'nope'" in err
 
 
 def test_a_shards_report_covers_its_seed_and_all_seeds_beside_it(tmp_path, monkeypatch):

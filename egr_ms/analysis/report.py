@@ -181,6 +181,15 @@ def incomplete_runs(records: list[dict], suite: str) -> list[dict]:
     return rows
 
 
+def runs_by_segment(records: list[dict], group: str, regime: str) -> dict[str, dict]:
+    """A panel's records as {method: {training seed: {segment: [records]}}}, every segment each run has."""
+    by: dict[str, dict] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    for r in records:
+        if r["regime"] == regime and in_group(r, group):
+            by[r["method"]][r.get("train_seed")][r["segment"]].append(r)
+    return by
+
+
 def seed_mean(recs: list[dict], key: str) -> float:
     """A segment's Suite 1 value over its records, one per training seed (one record: its value). A record
     without the field (or with null) makes it nan, which the tables show as n/a."""
@@ -351,10 +360,7 @@ def seed_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
         return [], []
     per_seed, comparisons = [], []
     for kind, regime in _panels(records, skip_clean=False):
-        by: dict[str, dict] = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))  # method, seed, segment
-        for r in records:
-            if r["regime"] == regime and in_group(r, kind):
-                by[r["method"]][r.get("train_seed")][r["segment"]].append(r)
+        by = runs_by_segment(records, kind, regime)
         methods = method_order(by)
         for m in methods:
             for k in sorted(by[m], key=lambda x: (x is None, x)):

@@ -15,6 +15,10 @@ claims read it. The claims checked, each with the numbers that decide it:
 5. EGR lowers the action deviation under corruption (the paper's Table 1) below vanilla's and ModDrop's in its
    three Suite 1 cells: in every training seed's Ratio, and over segments (one-sided Wilcoxon on seed-averaged
    per-segment Delta, p < 0.05).
+
+Two more tables: before the claims each run's Clean competence against issue 26's targets; after them, per Suite 2
+panel, the spread between one method's training seeds beside the differences between methods, so a reader sees which
+is larger.
 """
 
 from __future__ import annotations
@@ -27,9 +31,27 @@ from pathlib import Path
 import numpy as np
 
 from egr_ms.analysis import stats, tables
-from egr_ms.analysis.report import by_segment, load_records, method_order, seed_mean, seed_rows, segment_values
+from egr_ms.analysis.report import (
+    by_segment,
+    in_group,
+    load_records,
+    method_order,
+    runs_by_segment,
+    seed_mean,
+    seed_rows,
+    segment_values,
+)
 from egr_ms.eval import regimes as rg
 from egr_ms.policy.methods import BASELINE, PAPER_METHODS, PROPOSED, get_method
+
+SUITE1_CONST = "Suite 1 < const"
+COMPETENCE_GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
+# Issue 26's targets for vanilla fine-tuned from the base (quick profile, Clean, % of trials or of segments)
+COMPETENCE_TARGETS = {"NAV": 50.0, "MAN approach": 50.0, "touch": 60.0, SUITE1_CONST: 80.0}
+
+
+def _seed_order(seed: int | None) -> tuple[bool, int | None]:
+    return seed is None, seed
 
 
 def _suite1_ratio(records: list[dict], kind: str, regime: str) -> dict[str, tuple[float, int, float]]:
@@ -116,10 +138,86 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
                      *[tables.format_number(r[m][0], 1, signed=True) + stats.significance_marker(r[m][2])
                        if m in r else "—" for m in methods],
                      " / ".join(f"{paper[m]:+.1f}" for m in PAPER_METHODS) if paper else "—"])
-    lines += [tables.markdown_table(header, rows), "", "## The paper's claims, checked here", ""]
+    lines += [tables.markdown_table(header, rows)]
+    competence = competence_rows(s1, s2)
+    if competence:
+        columns = ["Method", "seed", *COMPETENCE_GROUPS, SUITE1_CONST]
+        lines += ["", f"## Competence per training seed ({rg.CLEAN})", "",
+                  f"Suite 2 success pooled over each group's {rg.CLEAN} trials, and the Suite 1 segments whose "
+                  "action error is below the constant chunk's (`mse_const`); spread: best minus worst seed.", "",
+                  tables.markdown_table(columns, competence, "ll" + "r" * (len(columns) - 2))]
+    lines += ["", "## The paper's claims, checked here", ""]
     lines += _claims(sr, s1_ratio, inference_ratio, s2)
     lines.append(_suite1_claim(s1))
+    spread = seed_spread_rows(s2)
+    if spread:
+        columns = list(spread[0])
+        lines += ["", "## Seeds against methods (Suite 2 SR %)", "",
+                  "Per method, the mean over its training seeds of the mean over segments, with its worst and best "
+                  "seed; the widest spread between one method's seeds beside EGR's difference to each baseline (on "
+                  "the segments every run has). *decides*: whichever is larger.", "",
+                  tables.markdown_table(columns, spread, "l" + "r" * (len(columns) - 1))]
     return "\n".join(lines) + "\n"
+
+
+def competence_rows(s1: list[dict], s2: list[dict]) -> list[dict]:
+    """Clean competence per (method, training seed): Suite 2 successes pooled over each group's trials
+    (``COMPETENCE_GROUPS``) and the Suite 1 segments below ``mse_const``; a spread row (best minus worst seed,
+    points) for each method of two or more seeds; last the targets (``COMPETENCE_TARGETS``)."""
+    counts: dict[tuple, dict[str, list[int]]] = defaultdict(lambda: defaultdict(lambda: [0, 0]))
+    for r in s2:
+        for g in COMPETENCE_GROUPS:
+            if r["regime"] == rg.CLEAN and in_group(r, g):
+                c = counts[r["method"], r.get("train_seed")][g]
+                c[0], c[1] = c[0] + bool(r["success"]), c[1] + 1
+    for r in s1:
+        if r["regime"] == rg.CLEAN and r.get("mse_const") is not None:
+            c = counts[r["method"], r.get("train_seed")][SUITE1_CONST]
+            c[0], c[1] = c[0] + (r["mse_full"] < r["mse_const"]), c[1] + 1
+    if not counts:
+        return []
+    columns = [*COMPETENCE_GROUPS, SUITE1_CONST]
+    rows = []
+    for m in method_order({m for m, _ in counts}):
+        seeds = sorted((k for mk, k in counts if mk == m), key=_seed_order)
+        rows += [{"Method": m, "seed": "—" if k is None else str(k),
+                  **{c: tables.format_fraction(*counts[m, k][c]) for c in columns}} for k in seeds]
+        if len(seeds) > 1:
+            pct = {c: [100 * k / n for k, n in (counts[m, s][c] for s in seeds) if n] for c in columns}
+            rows.append({"Method": m, "seed": "spread",
+                         **{c: f"{max(v) - min(v):.0f} points" if v else "n/a" for c, v in pct.items()}})
+    rows.append({"Method": f"target ({BASELINE})", "seed": "",
+                 **{c: f">= {COMPETENCE_TARGETS[c]:.0f}%" if c in COMPETENCE_TARGETS else "" for c in columns}})
+    return rows
+
+
+def seed_spread_rows(s2: list[dict]) -> list[dict]:
+    """Per Suite 2 panel (``regimes.panels``): each method's SR, mean over its training seeds with the worst and
+    best seed; the widest spread between the seeds of one method; EGR's difference to each paper baseline; and
+    which of the two is larger. On the segments every run of the panel has; empty when no method has two seeds."""
+    rows = []
+    for kind, regime in rg.panels():
+        by = runs_by_segment(s2, kind, regime)
+        runs = [segs for seeds in by.values() for segs in seeds.values()]
+        common = sorted(set.intersection(*(set(segs) for segs in runs))) if runs else []
+        if not common or max(len(seeds) for seeds in by.values()) < 2:
+            continue
+        sr = {m: [float(segment_values({sg: by[m][k][sg] for sg in common}, "success").mean())
+                  for k in sorted(by[m], key=_seed_order)] for m in method_order(by)}
+        spread = max(max(v) - min(v) for v in sr.values() if len(v) > 1)
+        row = {"Condition": f"{kind} / {regime}", "n_seg": len(common),
+               **{m: f"{np.mean(v):.1f} [{min(v):.0f}, {max(v):.0f}]" for m, v in sr.items()},
+               "widest seed spread": f"{spread:.1f}"}
+        diffs = {b: float(np.mean(sr[PROPOSED]) - np.mean(sr[b])) for b in PAPER_METHODS
+                 if b != PROPOSED and b in sr and PROPOSED in sr}
+        row.update({f"EGR - {b}": f"{d:+.1f}" for b, d in diffs.items()})
+        if diffs:
+            row["decides"] = "methods" if max(abs(d) for d in diffs.values()) > spread else "seeds"
+        rows.append(row)
+    methods = method_order({c for r in rows for c in r} & {r["method"] for r in s2})
+    columns = ["Condition", "n_seg", *methods, "widest seed spread",
+               *[f"EGR - {b}" for b in PAPER_METHODS if b != PROPOSED], "decides"]
+    return [{c: r.get(c, "—") for c in columns} for r in rows]  # a method or baseline missing in a panel: "—"
 
 
 def _verdict(ok: bool | str | None) -> str:

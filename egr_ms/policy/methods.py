@@ -174,6 +174,12 @@ def study_flags() -> dict[str, tuple[str, ...]]:
     return {n: m.flags for n, m in METHODS.items() if m.study}
 
 
+def runnable_flags() -> dict[str, tuple[str, ...]]:
+    """Every registered method and variant the pipeline can run when asked (``--methods``): name -> its
+    ``python -m egr_ms.train`` flags, in registration order; the study's runs (``study_flags``) are the default."""
+    return {n: m.flags for n, m in METHODS.items()}
+
+
 def step_cost(name: str) -> float:
     """A registered method's (or variant's) optimizer-step time relative to vanilla's (``Method.step_cost``)."""
     m = get_method(name)
@@ -283,3 +289,8 @@ register_method(Method("egr_uniform", None, "EGR uniform", ("--egr", "--egr.gati
                        trains="egr", sets=(("gating", "uniform"),), study=True))
 register_method(Method("egr_contact", None, "EGR contact gate", ("--egr", "--egr.gate", "contact"), order=4,
                        trains="egr", sets=(("gate", "contact"),), study=True))
+# not a default run: the lambda sweep's 10x point (results/base/lambda_sweep), which halves EGR's Suite 1 Ratio on
+# MAN; the study runs it on request (--methods egr_x10) beside the paper's lambdas, which stay the headline
+register_method(Method("egr_x10", None, "EGR 10x lambdas", ("--egr", "--egr.lambda_inv", "2.0", "--egr.lambda_suff",
+                                                            "1.0"), order=4, trains="egr",
+                       sets=(("lambda_inv", 2.0), ("lambda_suff", 1.0))))

@@ -20,7 +20,9 @@ what this checkout builds, else ``runs/<profile>/base/policy.pt`` when it is; ``
 the base itself: vanilla, the profile's pretraining recipe, on its pretraining demos.
 The run writes ``checkpoint.pt`` (atomic, for ``--resume``), ``metrics.csv`` and finally ``policy.pt``.
 ``--threads`` defaults to this process's share of the cores not held by other egr_ms training runs on the machine
-(``egr_ms.train.threads``; capped by ``OMP_NUM_THREADS`` when set); the start line says what it chose.
+(``egr_ms.train.threads``; capped by ``OMP_NUM_THREADS`` when set); the start line says what it chose. A base
+(``--pretrain``) takes ``PretrainConfig.threads`` (``threads.all_threads``: every usable core) for its whole
+build instead, so that other runs beside it do not change its weights.
 """
 
 from __future__ import annotations
@@ -147,13 +149,17 @@ def resolve_init(args, profile) -> str | None:
 def main(argv: list[str] | None = None) -> dict:
     from egr_ms.demos.trajectory import TrajectoryError
     from egr_ms.train.base import build_provenance
+    from egr_ms.train.threads import all_threads
     from egr_ms.train.trainer import train
 
     parser, cfg, args, out = parse_config(argv)
     try:
         init = resolve_init(args, args.profile_obj)
         prov = build_provenance(args.profile_obj, cfg, args.data) if args.pretrain else None
-        summary = train(cfg, args.data, out, resume=args.resume, threads=args.threads, keep_every=args.keep_every,
+        threads = args.threads
+        if args.pretrain and threads is None:  # a base's build keeps one thread count throughout (PretrainConfig)
+            threads = args.profile_obj.pretrain.threads or all_threads()
+        summary = train(cfg, args.data, out, resume=args.resume, threads=threads, keep_every=args.keep_every,
                         init=init, provenance=prov)
     except (CheckpointError, TrajectoryError, ValueError) as e:
         parser.exit(2, f"error: {e}\n")

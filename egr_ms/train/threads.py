@@ -65,6 +65,14 @@ def usable_cores() -> int:
         return os.cpu_count() or 1
 
 
+def all_threads() -> int:
+    """Every core this process may use, capped by ``OMP_NUM_THREADS`` when set: a thread count fixed for a whole
+    run (a base's build, ``PretrainConfig.threads``), where the default share would rebalance as other runs come
+    and go, and with it the rounding of every sum the threads split."""
+    cap = _env_int("OMP_NUM_THREADS")
+    return min(usable_cores(), cap) if cap else usable_cores()
+
+
 def _env_int(name: str) -> int | None:
     n = env_number(name, int)
     if n is None:

@@ -5,7 +5,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 RUN=runs/texture_control QUICK=runs/quick
-for need in "$QUICK/benchmark/benchmark.json" results/quick/eval/vanilla/suite1.jsonl; do
+for need in "$QUICK/benchmark/benchmark.json" results/scratch/eval/vanilla/suite1.jsonl; do
     [ -f "$need" ] || { echo "texture_control: $need is missing; run bash scripts/quick.sh first" >&2; exit 2; }
 done
 bash scripts/setup.sh
@@ -19,5 +19,5 @@ $PY -m egr_ms.eval --ckpt vanilla_plain="$RUN/train/vanilla_plain/policy.pt" --s
     --benchmark "$QUICK/benchmark" --out "$RUN/eval/vanilla_plain" --no-report --threads 1 --env-option plain_tables=true
 mkdir -p results/texture_control/vanilla_plain
 cp "$RUN/eval/vanilla_plain/suite1.jsonl" "$RUN/train/vanilla_plain/metrics.csv" results/texture_control/vanilla_plain/
-$PY -m egr_ms.eval report --results results/texture_control/vanilla_plain results/quick/eval/vanilla \
+$PY -m egr_ms.eval report --results results/texture_control/vanilla_plain results/scratch/eval/vanilla \
     --out results/texture_control/report
