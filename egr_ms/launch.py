@@ -15,8 +15,8 @@ system every node sees):
    the run folder and already published in ``--results`` (``--with-published``), then the merging publish.
 
 On SLURM every job is submitted at once, each layer depending on the one before (``afterok``); the command returns
-with the job ids. The local executor (submitit's, jobs as processes of this machine) runs the layers in turn and
-waits for them. Logs per job in ``<out>/launch/<job id>_0_log.out`` / ``.err``. Re-submitting skips the shards already
+with the job ids. The local executor (submitit's, jobs as processes of this machine) runs the layers in turn, one
+shard at a time (each fills the machine with the profile's parallel runs), and waits for them. Logs per job in ``<out>/launch/<job id>_0_log.out`` / ``.err``. Re-submitting skips the shards already
 finished; the jobs themselves resume what a killed job left (the pipeline skips finished stages and runs, and a run
 folder's files are written atomically, one job at a time per run).
 """
@@ -156,6 +156,9 @@ def main(argv: list[str] | None = None) -> dict:
     wait(["shared"])
     for k, argv_k in todo.items():
         submitted[f"seed{k}"] = submit(f"seed{k}", argv_k, after=None if kind == "local" else [submitted["shared"]])
+        # one shard at a time on this machine: each fills it already (the profile's parallel_runs), and shards run
+        # side by side would all finish late together, where in turn each finished one is a result
+        wait([f"seed{k}"])
     shards = [n for n in submitted if n != "shared"]
     wait(shards)
     submitted["final"] = submit("report+publish", plan["final"],

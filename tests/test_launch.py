@@ -49,6 +49,40 @@ def test_the_launcher_names_bad_input(capsys):
         assert message in capsys.readouterr().err
 
 
+def test_the_local_executor_runs_one_shard_at_a_time(tmp_path, monkeypatch):
+    """Each shard fills the machine already (the profile's parallel runs): locally the next is submitted only when
+    the one before has finished, so that a launch cut short leaves finished shards, not every shard half done."""
+    from types import SimpleNamespace
+
+    events = []
+
+    class Job:
+        def __init__(self, name):
+            self.name, self.job_id = name, name
+            self.paths = SimpleNamespace(stdout=tmp_path / "log.out", stderr=tmp_path / "log.err")
+
+        def result(self):  # asked again later, a finished job answers at once
+            if f"done {self.name}" not in events:
+                events.append(f"done {self.name}")
+
+    class Executor:
+        name = None
+
+        def update_parameters(self, name, **_):
+            self.name = name
+
+        def submit(self, fn, argv):
+            events.append(f"start {self.name}")
+            return Job(self.name)
+
+    monkeypatch.setattr(launch, "make_executor", lambda kind, folder, args: Executor())
+    launch.main(["--profile", "smoke", "--train-seeds", "0-2", "--executor", "local", "--out", str(tmp_path / "run"),
+                 "--results", str(tmp_path / "results")])
+    names = [e.split()[1].removeprefix("egr_ms-smoke-") for e in events]
+    assert events[::2] == [e.replace("done", "start") for e in events[1::2]]  # each job finished before the next
+    assert names[::2] == ["shared", "seed0", "seed1", "seed2", "report+publish"]
+
+
 def _artefacts(out) -> None:
     """The run folder's pictures and speed benchmarks, which no shard reads: made here so the test runs only the
     stages the shards need (demos, benchmark, base, fine-tuning, evaluation, report, publish)."""
@@ -72,7 +106,7 @@ def _tables(report) -> list[str]:
 
 
 def test_local_launch_of_two_seeds_equals_the_two_shards_run_in_turn(tmp_path, monkeypatch):
-    """submitit's local executor runs the shared job, two shards side by side in one folder and the report and
+    """submitit's local executor runs the shared job, two shards in turn in one folder and the report and
     publish job; the merged report covers both seeds and is the report of the same two shards run one after the
     other in one folder (which starts from the launch's demos, benchmark and base: the shards' inputs). The tiny
     profile: smoke's sizes with one demo per task and one MAN segment evaluated."""
