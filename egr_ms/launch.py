@@ -16,9 +16,10 @@ system every node sees):
 
 On SLURM every job is submitted at once, each layer depending on the one before (``afterok``); the command returns
 with the job ids. The local executor (submitit's, jobs as processes of this machine) runs the layers in turn, one
-shard at a time (each fills the machine with the profile's parallel runs), and waits for them. Logs per job in ``<out>/launch/<job id>_0_log.out`` / ``.err``. Re-submitting skips the shards already
-finished; the jobs themselves resume what a killed job left (the pipeline skips finished stages and runs, and a run
-folder's files are written atomically, one job at a time per run).
+shard at a time (each fills the machine with the profile's parallel runs), and waits for them. Logs per job in
+``<out>/launch/<job id>_0_log.out`` / ``.err``. Re-submitting skips the shards already finished; the jobs
+themselves resume what a killed job left (the pipeline skips finished stages and runs, and a run folder's files are
+written atomically, one job at a time per run).
 """
 
 from __future__ import annotations
