@@ -127,7 +127,6 @@ def stage_pretrain(out: Path, profile: Profile, rebuild: bool = False) -> Path:
     from egr_ms.demos.collect import collect, print_summary
     from egr_ms.envs import TASK_IDS
     from egr_ms.train import base
-    from egr_ms.train.threads import all_threads
     from egr_ms.train.trainer import train
 
     built = out / "base" / "policy.pt"
@@ -152,7 +151,7 @@ def stage_pretrain(out: Path, profile: Profile, rebuild: bool = False) -> Path:
         # eight snapshots on the way (base/policy_step<N>.pt): the curve of base steps against success
         train(cfg, data, out / "base", resume=(out / "base" / "checkpoint.pt").exists(),
               provenance=base.build_provenance(profile, cfg, data), keep_every=max(1, cfg.steps // 8),
-              threads=profile.pretrain.threads or all_threads())
+              threads=base.build_threads(profile))
         found = built
     ckpt = base.check_provenance(found, profile)
     source = "published" if found == base.published_path(profile.name) else "built"

@@ -148,8 +148,7 @@ def resolve_init(args, profile) -> str | None:
 
 def main(argv: list[str] | None = None) -> dict:
     from egr_ms.demos.trajectory import TrajectoryError
-    from egr_ms.train.base import build_provenance
-    from egr_ms.train.threads import all_threads
+    from egr_ms.train.base import build_provenance, build_threads
     from egr_ms.train.trainer import train
 
     parser, cfg, args, out = parse_config(argv)
@@ -157,8 +156,8 @@ def main(argv: list[str] | None = None) -> dict:
         init = resolve_init(args, args.profile_obj)
         prov = build_provenance(args.profile_obj, cfg, args.data) if args.pretrain else None
         threads = args.threads
-        if args.pretrain and threads is None:  # a base's build keeps one thread count throughout (PretrainConfig)
-            threads = args.profile_obj.pretrain.threads or all_threads()
+        if args.pretrain and threads is None:  # a base's build keeps one thread count throughout
+            threads = build_threads(args.profile_obj)
         summary = train(cfg, args.data, out, resume=args.resume, threads=threads, keep_every=args.keep_every,
                         init=init, provenance=prov)
     except (CheckpointError, TrajectoryError, ValueError) as e:

@@ -87,6 +87,13 @@ def weights_id(state_dict: dict) -> str:
     return h.hexdigest()[:16]
 
 
+def build_threads(profile) -> int:
+    """Torch threads of ``profile``'s base build, one count for all of it (``PretrainConfig.threads``)."""
+    from egr_ms.train.threads import all_threads
+
+    return profile.pretrain.threads or all_threads()
+
+
 def provenance(profile) -> dict:
     """What ``profile``'s base is made of in this checkout: its recipe, its data and the code that builds it."""
     from egr_ms.train.checkpoint import FORMAT
