@@ -16,16 +16,17 @@ intervals; NAV median closest distance; Suite 1 segments below the constant) and
 from __future__ import annotations
 
 import argparse
+from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 
 from egr_ms.analysis import stats, tables
-from egr_ms.analysis.report import in_group
+from egr_ms.analysis.study import COMPETENCE_GROUPS, SUITE1_CONST, clean_counts
 from egr_ms.eval.regimes import CLEAN
 from egr_ms.eval.results import SUITE1_FILE, SUITE2_FILE, read_jsonl
 
-GROUPS = ("NAV", "MAN approach", "MAN in contact", "touch")
+GROUPS = COMPETENCE_GROUPS
 
 
 def point(folder: Path, trials: int | None = None) -> dict:
@@ -35,13 +36,14 @@ def point(folder: Path, trials: int | None = None) -> dict:
             if r["regime"] == CLEAN and (trials is None or r["trial"] < trials)]
     if not recs:
         raise SystemExit(f"error: {folder / SUITE2_FILE} has no {CLEAN} records")
-    out = {}
-    for g in GROUPS:
-        rs = [r for r in recs if in_group(r, g)]
-        out[g] = (sum(bool(r["success"]) for r in rs), len(rs))
+    # one run per folder: its counts under whatever (method, seed) its records name
+    counts = defaultdict(lambda: [0, 0])
+    for run in clean_counts(read_jsonl(folder / SUITE1_FILE), recs).values():
+        for column, (k, n) in run.items():
+            counts[column] = [counts[column][0] + k, counts[column][1] + n]
+    out = {g: tuple(counts[g]) for g in GROUPS}
     out["nav_dist"] = float(np.median([r["dist"] for r in recs if r["kind"] == "NAV"]))
-    s1 = [r for r in read_jsonl(folder / SUITE1_FILE) if r["regime"] == CLEAN and r.get("mse_const") is not None]
-    out["below_const"] = (sum(r["mse_full"] < r["mse_const"] for r in s1), len(s1))
+    out["below_const"] = tuple(counts[SUITE1_CONST])
     return out
 
 

@@ -160,10 +160,10 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
     return "\n".join(lines) + "\n"
 
 
-def competence_rows(s1: list[dict], s2: list[dict]) -> list[dict]:
-    """Clean competence per (method, training seed): Suite 2 successes pooled over each group's trials
-    (``COMPETENCE_GROUPS``) and the Suite 1 segments below ``mse_const``; a spread row (best minus worst seed,
-    points) for each method of two or more seeds; last the targets (``COMPETENCE_TARGETS``)."""
+def clean_counts(s1: list[dict], s2: list[dict]) -> dict[tuple, dict[str, list[int]]]:
+    """{(method, training seed): {column: [k, n]}}: Clean Suite 2 successes of each group's trials
+    (``COMPETENCE_GROUPS``), and the Suite 1 segments below ``mse_const`` (``SUITE1_CONST``; records without one
+    are not counted)."""
     counts: dict[tuple, dict[str, list[int]]] = defaultdict(lambda: defaultdict(lambda: [0, 0]))
     for r in s2:
         for g in COMPETENCE_GROUPS:
@@ -174,6 +174,13 @@ def competence_rows(s1: list[dict], s2: list[dict]) -> list[dict]:
         if r["regime"] == rg.CLEAN and r.get("mse_const") is not None:
             c = counts[r["method"], r.get("train_seed")][SUITE1_CONST]
             c[0], c[1] = c[0] + (r["mse_full"] < r["mse_const"]), c[1] + 1
+    return counts
+
+
+def competence_rows(s1: list[dict], s2: list[dict]) -> list[dict]:
+    """Clean competence per (method, training seed) (``clean_counts``); a spread row (best minus worst seed,
+    points) for each method of two or more seeds; last the targets (``COMPETENCE_TARGETS``)."""
+    counts = clean_counts(s1, s2)
     if not counts:
         return []
     columns = [*COMPETENCE_GROUPS, SUITE1_CONST]
