@@ -144,7 +144,8 @@ def study_markdown(results: Sequence[str | os.PathLike], inference_ratio: float 
         columns = ["Method", "seed", *COMPETENCE_GROUPS, SUITE1_CONST]
         lines += ["", f"## Competence per training seed ({rg.CLEAN})", "",
                   f"Suite 2 success pooled over each group's {rg.CLEAN} trials, and the Suite 1 segments whose "
-                  "action error is below the constant chunk's (`mse_const`); spread: best minus worst seed.", "",
+                  "action error is below the constant chunk's (`mse_const`); spread: best minus worst seed. A run that "
+                  "was not fine-tuned (the base) shows the seed it was trained with.", "",
                   tables.markdown_table(columns, competence, "ll" + "r" * (len(columns) - 2))]
     lines += ["", "## The paper's claims, checked here", ""]
     lines += _claims(sr, s1_ratio, inference_ratio, s2)
