@@ -365,8 +365,8 @@ def test_entanglement_counts_a_significant_suite2_success_drop(tmp_path):
     (tmp_path / "v" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
     md = study_markdown([tmp_path / "v"])
     assert ("**holds in part** (1 of 2 cells). MAN/NoUseless: Suite 1 not run, Suite 2 SR -50.0 points "
-            "(p = 0.016, MDE 0.0, 6 segments); MAN/UsefulOnly: Suite 1 not run, Suite 2 SR +0.0 points (p = 1.000"
-            ) in md  # MDE 0: every segment moves by the same 50 points, no spread
+            "(p = 0.016, MDE n/a, 6 segments); MAN/UsefulOnly: Suite 1 not run, Suite 2 SR +0.0 points (p = 1.000"
+            ) in md  # MDE n/a: every segment moves by the same 50 points, no spread
 
 
 def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path):
@@ -379,9 +379,10 @@ def test_study_summary_puts_the_paper_beside_ours_and_checks_the_claims(tmp_path
     assert rows["NAV / Clean"][2:] == ["25.0", "75.0", "42.3 / 40.0 / 40.9"]
     # Suite 1 MAN NoUseless: vanilla ratio of means 0.04 / 0.025 - 1 = +60 %
     assert rows["MAN / NoUseless"][2].startswith("+60.0")
-    mde = stats.minimal_detectable_effect(np.array([2, 2, 2]) * 25.0)  # NAV: EGR 2 more successes of 4 a segment
+    # NAV: EGR 2 more successes of 4 on every segment, differences without spread: no MDE to give
+    assert np.isnan(stats.minimal_detectable_effect(np.array([2, 2, 2]) * 25.0))
     assert "3. *Clean success is not hurt* (EGR within 5 points of vanilla; MDE: the smallest difference a paired " \
-           f"test would detect here): **holds**. NAV: +50.0 points (MDE {mde:.1f})" in md
+           "test would detect here): **holds**. NAV: +50.0 points (MDE n/a)" in md
     assert "4. *Zero inference overhead*: **holds** (inference time EGR / vanilla = 1.020" in md
     # all 4 segments rise, but 4 pairs cannot reach p < 0.05 one-sided (the smallest p is 1/16): not claimed
     assert "**does not hold** (0 of 1 cells). MAN/NoUseless: Suite 1 +60.0% (p = 0.062), Suite 2 not run." in md
@@ -404,6 +405,22 @@ def test_study_claim_2_gives_each_test_its_mde_and_over_seeds_its_bootstrap_inte
     mde = stats.minimal_detectable_effect(d)
     assert f"MAN/NoUseless vs vanilla: {d.mean():+.1f} points, p = 0.016, MDE {mde:.1f}; over seeds 2 / 2: " in claim
     assert "P(improvement) " in claim and stats.EXACT_WILCOXON in claim
+    assert "a floor" not in claim
+
+
+def test_study_claim_2_names_a_floor_instead_of_an_mde_of_zero(tmp_path):
+    from egr_ms.analysis.study import study_markdown
+
+    for m in ("vanilla", "egr"):  # every trial of both fails under touch SingleUseful
+        recs = [dict(suite=2, ckpt_id=m, ckpt=f"{m}.pt", method=m, train_seed=0, segment=f"touch{i}", kind="touch",
+                     regime="SingleUseful", trial=t, success=False, ec=True, dist=0.1)
+                for i in range(5) for t in range(2)]
+        (tmp_path / m).mkdir()
+        (tmp_path / m / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    claim = next(line for line in study_markdown([tmp_path / "vanilla", tmp_path / "egr"]).splitlines()
+                 if line.startswith("2. "))
+    assert ("touch/SingleUseful vs vanilla: +0.0 points, p = 1.000, MDE n/a (both 0% on every segment: a floor, "
+            "which no test can tell apart)") in claim
 
 
 def test_study_claim_5_checks_egrs_suite1_ratio_in_every_seed_and_over_segments(tmp_path):
@@ -486,7 +503,7 @@ def test_report_over_training_seeds_compares_egr_with_a_stratified_bootstrap(tmp
     _, _, _, n_seg, diff, poi, p, mde = over[0]
     w = stats.wilcoxon_one_sided([100.0] * 6, [50.0] * 6, "sr")
     assert n_seg == "6" and diff == "+50.0 [+50.0, +50.0]" and poi == "1.00 [1.00, 1.00]"
-    assert p == tables.format_p(w.pvalue) and mde == "0.0"  # no spread in the differences
+    assert p == tables.format_p(w.pvalue) and mde == "n/a"  # no spread in the differences: no MDE
     (tmp_path / "r" / "suite2.jsonl").write_text("".join(json.dumps(r | {"ckpt_id": f"{r['method']}{r['trial']}"})
                                                          + "\n" for r in recs if r["train_seed"] == 0))
     with pytest.raises(ValueError, match="share a method name and training seed"):

@@ -328,3 +328,10 @@ def test_minimal_detectable_effect_shrinks_with_more_segments():
                                                                          rel=0.02)
     with pytest.raises(ValueError, match="at least 2"):
         stats.minimal_detectable_effect([1.0])
+
+
+def test_minimal_detectable_effect_is_nan_without_spread():
+    # both methods at 0% on every segment (a floor): not an MDE of 0, which would read as infinite power
+    assert np.isnan(stats.minimal_detectable_effect(np.zeros(10)))
+    assert np.isnan(stats.minimal_detectable_effect(np.full(10, 25.0)))
+    assert stats.minimal_detectable_effect(np.r_[np.zeros(9), 50.0]) > 0

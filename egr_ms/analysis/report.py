@@ -384,7 +384,7 @@ def seed_rows(records: list[dict]) -> tuple[list[dict], list[dict]]:
                                 "seeds": f"{c.seeds_test} / {c.seeds_ref}", "n_seg": c.n_segments,
                                 "SR diff (points) [95% CI]": f"{c.diff:+.1f} [{c.diff_low:+.1f}, {c.diff_high:+.1f}]",
                                 "P(improvement) [95% CI]": f"{c.poi:.2f} [{c.poi_low:.2f}, {c.poi_high:.2f}]",
-                                "p (seed-averaged)": tables.format_p(w.pvalue), "MDE (points)": f"{mde:.1f}"})
+                                "p (seed-averaged)": tables.format_p(w.pvalue), "MDE (points)": tables.format_mde(mde)})
     return per_seed, comparisons
 
 

@@ -458,7 +458,9 @@ def minimal_detectable_effect(differences: ArrayLike, alpha: float = 0.05, power
     """The smallest mean paired difference a one-sided test at level ``alpha`` detects with probability
     ``power`` over these n per-segment differences' spread: (z_(1-alpha) + z_power) * SD / sqrt(n), divided by
     the square root of 3 / pi, the Wilcoxon signed-rank test's efficiency against the t test under normal
-    differences. A normal approximation, meant as a scale next to the measured effect, not as an exact power.
+    differences. A normal approximation, meant as a scale next to the measured effect, not as an exact power. nan
+    when the differences have no spread (say, both methods at 0% on every segment): there is nothing to scale a
+    test by, and an MDE of 0 would read as infinite power.
 
     >>> round(minimal_detectable_effect([1.0, -1.0] * 8), 3)  # 2.487 * 1.033 / 4 / 0.977
     0.657
@@ -468,5 +470,7 @@ def minimal_detectable_effect(differences: ArrayLike, alpha: float = 0.05, power
         raise ValueError(f"need at least 2 differences, got {d.size}")
     if not (0 < alpha < 1 and 0 < power < 1):
         raise ValueError(f"alpha and power must be in (0, 1), got {alpha}, {power}")
+    if np.ptp(d) == 0:
+        return float("nan")
     z = sps.norm.ppf(1 - alpha) + sps.norm.ppf(power)
     return float(z * d.std(ddof=1) / math.sqrt(d.size) / math.sqrt(3 / math.pi))

@@ -234,8 +234,12 @@ def _verdict(ok: bool | str | None) -> str:
 
 
 def _mde(differences: np.ndarray) -> float:
-    """``stats.minimal_detectable_effect`` of per-segment differences, nan below two segments."""
+    """``stats.minimal_detectable_effect`` of per-segment differences, nan below two segments or without spread."""
     return stats.minimal_detectable_effect(differences) if len(differences) > 1 else float("nan")
+
+
+def _mde_text(mde: float) -> str:
+    return f"MDE {tables.format_mde(mde)}"
 
 
 def _vanilla_sr_change(records: list[dict], kind: str, regime: str) -> tuple[float, int, float, float] | None:
@@ -264,7 +268,7 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
 
     def cell_text(k: tuple[str, str]) -> str:
         a = f"Suite 1 {s1_cells[k][0]:+.1f}% (p = {s1_cells[k][2]:.3f})" if k in s1_cells else "Suite 1 not run"
-        b = (f"Suite 2 SR {s2_cells[k][0]:+.1f} points (p = {s2_cells[k][2]:.3f}, MDE {s2_cells[k][3]:.1f}, "
+        b = (f"Suite 2 SR {s2_cells[k][0]:+.1f} points (p = {s2_cells[k][2]:.3f}, {_mde_text(s2_cells[k][3])}, "
              f"{s2_cells[k][1]} segments)" if k in s2_cells else "Suite 2 not run")
         return f"{k[0]}/{k[1]}: {a}, {b}"
 
@@ -287,10 +291,13 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
                 d = vals[PROPOSED] - vals[b]
                 mde = _mde(d)
                 seeds = over_seeds.get((f"{kind} / {regime}", f"EGR vs {b}"))
-                tests.append((kind, regime, b, float(d.mean()), w.pvalue, mde, seeds))
+                floor = not (vals[PROPOSED].any() or vals[b].any())
+                tests.append((kind, regime, b, float(d.mean()), w.pvalue, mde, seeds, floor))
 
-    def test_text(kind, regime, b, d, p, mde, seeds) -> str:
-        text = f"{kind}/{regime} vs {b}: {d:+.1f} points, p = {p:.3f}, MDE {mde:.1f}"
+    def test_text(kind, regime, b, d, p, mde, seeds, floor) -> str:
+        text = f"{kind}/{regime} vs {b}: {d:+.1f} points, p = {p:.3f}, {_mde_text(mde)}"
+        if floor:
+            text += " (both 0% on every segment: a floor, which no test can tell apart)"
         if seeds:
             text += (f"; over seeds {seeds['seeds']}: {seeds['SR diff (points) [95% CI]']}, P(improvement) "
                      f"{seeds['P(improvement) [95% CI]']}")
@@ -308,7 +315,7 @@ def _claims(sr: dict, s1: dict, inference_ratio: float | None, s2_records: list[
     ok = all(d >= -5.0 for _, d, _ in clean) if clean else None
     out.append(f"3. *{rg.CLEAN} success is not hurt* (EGR within 5 points of vanilla; MDE: the smallest difference a "
                f"paired test would detect here): {_verdict(ok)}. "
-               + ("; ".join(f"{k}: {d:+.1f} points (MDE {m:.1f})" for k, d, m in clean) or "no EGR records") + ".")
+               + ("; ".join(f"{k}: {d:+.1f} points ({_mde_text(m)})" for k, d, m in clean) or "no EGR records") + ".")
     # 4. zero inference overhead
     ok = None if inference_ratio is None else inference_ratio <= 1.1  # within timing noise of the same network
     out.append(f"4. *Zero inference overhead*: {_verdict(ok)}"

@@ -145,6 +145,15 @@ def join_and(words: Sequence[str]) -> str:
     return " and ".join(w for w in (", ".join(words[:-1]), *words[-1:]) if w)
 
 
+def format_mde(mde: float) -> str:
+    """A minimal detectable effect in points; "n/a" where it is nan (below two segments, or no spread).
+
+    >>> format_mde(4.26), format_mde(float("nan"))
+    ('4.3', 'n/a')
+    """
+    return "n/a" if math.isnan(mde) else f"{mde:.1f}"
+
+
 def format_p(p: float, digits: int = 4, marker: str | None = None) -> str:
     """A p-value with `digits` decimals and its marker (computed from p unless given), as the significance tables.
 
