@@ -10,7 +10,7 @@ system every node sees):
 1. **shared**: the stages every shard needs, once (sensors, evidence, benchmarks of the env, the training demos,
    the benchmark and the pretrained base);
 2. **one shard per training seed** (``--train-seed K --methods ...``: fine-tuning, Suite 1, Suite 2, the probe and
-   the shard's report), after the shared job;
+   the shard's report, which also covers the seed's runs published before), after the shared job;
 3. **report and publish**, after every shard: the training-step benchmark, ``report/all_seeds`` over every seed in
    the run folder and already published in ``--results`` (``--with-published``), then the merging publish.
 
@@ -73,8 +73,10 @@ def jobs(profile_name: str, seeds: list[int], methods: list[str] | None, out: Pa
     common = ["--profile", profile_name, "--out", str(out), "--results", str(results), "--quiet"]
     shard_methods = ["--methods", ",".join(methods)] if methods else []
     return {"shared": common + ["--stages", ",".join(SHARED_STAGES)],
-            "shards": {k: common + ["--stages", ",".join(SHARD_STAGES), "--train-seed", str(k), *shard_methods]
-                       for k in seeds},
+            # --with-published: a seed's runs published before (the paper's three, when this is the ablations'
+            # shard on a fresh node) join its report, which publishing would otherwise replace with a partial one
+            "shards": {k: common + ["--stages", ",".join(SHARD_STAGES), "--train-seed", str(k), *shard_methods,
+                                    "--with-published"] for k in seeds},
             "final": common + ["--stages", ",".join(FINAL_STAGES), "--train-seed", str(seeds[0]), *shard_methods,
                                "--with-published"]}
 

@@ -367,30 +367,36 @@ def stage_bench_train(out: Path, profile: Profile) -> Path:
 def stage_report(out: Path, profile: Profile, published: Path | None = None) -> Path:
     """This shard's report and verdicts; with several shards' runs (in the run folder, and with ``published``
     also those already published there by other machines) ``report/all_seeds`` over all of them. A run found in
-    both places must hold the same records (``eval.report.load_records`` refuses otherwise)."""
+    both places must hold the same records (``eval.report.load_records`` refuses otherwise). With ``published``,
+    this seed's runs published there and absent here join the shard's own report too: the ablations' shard on a
+    fresh machine reports seed K beside the paper's three methods published before, rather than publishing a
+    seed-K report of the ablations alone over the complete one."""
     from egr_ms.analysis.report import render
     from egr_ms.analysis.study import write_study
     from egr_ms.analysis.tables import training_curves
 
-    # every run of this seed in the folder, whichever --methods call made it (the ablations' shard at seed 0)
-    runs = profile.shard_runs([d.name for d in (out / "eval").glob("*")] + list(profile.runs))
-    runs += [BASE_RUN] if (out / "eval" / BASE_RUN / "done.json").exists() else []  # every shard's reference
+    folders = [out] + ([published] if published is not None else [])
+
+    def found(stage: str, run: str, name: str = "done.json") -> Path | None:
+        """The run's ``stage`` folder holding ``name``: the run folder's, else the published one."""
+        return next((f / stage / run for f in folders if (f / stage / run / name).exists()), None)
+
+    # every run of this seed, whichever --methods call made it (the ablations' shard at seed 0)
+    names = {d.name for f in folders for d in (f / "eval").glob("*")}
+    runs = profile.shard_runs(list(names) + list(profile.runs)) + [BASE_RUN]  # the base: every shard's reference
     report = out / report_dir(profile)
     # finished runs only: a shard evaluating beside this one has partial records
-    results = [out / "eval" / m for m in runs if (out / "eval" / m / "done.json").exists()]
+    results = [d for m in runs if (d := found("eval", m))]
     bench = out / "bench_train.json"
     ratio = json.loads(bench.read_text())["inference_egr_over_vanilla"] if bench.exists() else None
     write_study(results, report, ratio)
-    curves = {m: out / "train" / m / "metrics.csv" for m in runs}
-    curves = {m: p for m, p in curves.items() if p.exists()}
+    curves = {m: d / "metrics.csv" for m in runs if (d := found("train", m, "metrics.csv"))}
     if curves:
         training_curves(report / "training_curves.png", curves)
-    probe = [out / "probe" / m for m in runs if (out / "probe" / m / "done.json").exists()]
+    probe = [d for m in runs if (d := found("probe", m))]
     if probe:
         render(probe, report / "probe")
-    every_seed = sorted(d for d in (out / "eval").glob("*") if (d / "done.json").exists())
-    if published is not None:
-        every_seed += sorted(d for d in (published / "eval").glob("*") if (d / "done.json").exists())
+    every_seed = sorted(d for f in folders for d in (f / "eval").glob("*") if (d / "done.json").exists())
     if len({d.name for d in every_seed}) > len(results):  # other shards: a report and verdicts over all of them
         render(every_seed, out / "report" / "all_seeds")
         write_study(every_seed, out / "report" / "all_seeds", ratio)
@@ -464,7 +470,8 @@ def main(argv: list[str] | None = None) -> dict:
                                                         "(default results/<profile>)")
     parser.add_argument("--with-published", action="store_true",
                         help="report: cover also the finished runs published in --results (other machines' "
-                             "shards) in report/all_seeds; a run in both places must hold the same records")
+                             "shards) in report/all_seeds, and this seed's in its own report; a run in both places "
+                             "must hold the same records")
     parser.add_argument("--train-seed", type=int, default=0,
                         help="training seed K of this shard: every run trains with seed K, in train/<method>_seed<K> "
                              "(K = 0: train/<method>); the demos and benchmark are the same for every seed")

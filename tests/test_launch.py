@@ -37,6 +37,7 @@ def test_slurm_submits_shared_then_shards_then_report_with_dependencies(tmp_path
     assert "seed1: job 103 after 101" in capsys.readouterr().out
     plan = launch.jobs("smoke", [0, 1], ["vanilla", "egr"], tmp_path / "run", tmp_path / "results")
     assert plan["shards"][1][plan["shards"][1].index("--train-seed") + 1] == "1"
+    assert all("--with-published" in argv for argv in plan["shards"].values())  # the seed's published runs too
     assert "--with-published" in plan["final"] and "publish" in plan["final"][plan["final"].index("--stages") + 1]
 
 

@@ -216,6 +216,43 @@ def test_the_ablations_shard_joins_its_seeds_report_profile_record_and_timings(t
     assert reports == [("egr_uniform",)]
 
 
+def test_the_ablations_shard_on_a_fresh_machine_reports_its_seed_with_the_published_runs(tmp_path, monkeypatch):
+    """The ablations' shard in a new run folder, seed 0's paper methods published before: with --with-published the
+    seed's report (and its probe and curves) covers all of them, read from where each run is, so publishing does
+    not replace the complete seed-0 report with one of the ablations alone; without it, the folder's runs only."""
+    from dataclasses import replace
+
+    from egr_ms.analysis import report, study, tables
+
+    calls, curves = [], []
+    monkeypatch.setattr(report, "render", lambda results, out: calls.append((sorted(map(str, results)), out))
+                        or {"md": out / "report.md"})
+    monkeypatch.setattr(study, "write_study", lambda results, out, ratio: None)
+    monkeypatch.setattr(tables, "training_curves", lambda path, runs: curves.append(sorted(map(str, runs.values()))))
+    out, results = tmp_path / "run", tmp_path / "results"
+    for folder, runs in ((out, ("augment", "base")), (results, ("vanilla", "egr", "base", "vanilla_seed1"))):
+        for run in runs:
+            for stage in ("eval", "probe"):
+                (folder / stage / run).mkdir(parents=True)
+                (folder / stage / run / "done.json").write_text("{}")
+            (folder / "train" / run).mkdir(parents=True)
+            (folder / "train" / run / "metrics.csv").write_text("step\n")
+    (results / "probe" / "egr" / "done.json").unlink()  # a run not probed: left out of the probe alone
+    ablations = replace(PROFILES["quick"], methods=("augment",))
+    pipeline.stage_report(out, ablations)
+    assert ([str(out / "eval" / r) for r in ("augment", "base")], out / "report") in calls
+    calls.clear()
+    pipeline.stage_report(out, ablations, published=results)
+    seed0 = sorted([str(results / "eval" / "vanilla"), str(results / "eval" / "egr"), str(out / "eval" / "augment"),
+                    str(out / "eval" / "base")])  # the base from the run folder: found there first
+    assert (seed0, out / "report") in calls
+    assert (sorted(str(d).replace("eval", "probe") for d in seed0 if "egr" not in d), out / "report" / "probe") \
+        in calls
+    assert curves[-1] == sorted(str(d).replace("eval", "train") + "/metrics.csv" for d in seed0)
+    every = [c for c in calls if c[1] == out / "report" / "all_seeds"]
+    assert every and any(d.endswith("vanilla_seed1") for d in every[0][0])  # the other seed: in all_seeds only
+
+
 def test_quiet_silences_bars_made_after_tqdm_was_imported(tmp_path, monkeypatch, capsys):
     """--quiet sets TQDM_DISABLE after tqdm is imported, which tqdm itself reads only at import: our bars check it."""
     from egr_ms.progress import follow
