@@ -243,12 +243,14 @@ def test_the_ablations_shard_on_a_fresh_machine_reports_its_seed_with_the_publis
     assert ([str(out / "eval" / r) for r in ("augment", "base")], out / "report") in calls
     calls.clear()
     pipeline.stage_report(out, ablations, published=results)
-    seed0 = sorted([str(results / "eval" / "vanilla"), str(results / "eval" / "egr"), str(out / "eval" / "augment"),
-                    str(out / "eval" / "base")])  # the base from the run folder: found there first
-    assert (seed0, out / "report") in calls
-    assert (sorted(str(d).replace("eval", "probe") for d in seed0 if "egr" not in d), out / "report" / "probe") \
-        in calls
-    assert curves[-1] == sorted(str(d).replace("eval", "train") + "/metrics.csv" for d in seed0)
+    seed0 = [(results, "vanilla"), (results, "egr"), (out, "augment"), (out, "base")]  # the base: found here first
+
+    def paths(stage: str, runs: list, name: str = "") -> list[str]:
+        return sorted(str(folder / stage / run / name) for folder, run in runs)
+
+    assert (paths("eval", seed0), out / "report") in calls
+    assert (paths("probe", [r for r in seed0 if r[1] != "egr"]), out / "report" / "probe") in calls
+    assert curves[-1] == paths("train", seed0, "metrics.csv")
     every = [c for c in calls if c[1] == out / "report" / "all_seeds"]
     assert every and any(d.endswith("vanilla_seed1") for d in every[0][0])  # the other seed: in all_seeds only
 
