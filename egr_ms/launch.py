@@ -20,12 +20,15 @@ shard at a time (each fills the machine with the profile's parallel runs), and w
 ``<out>/launch/<job id>_0_log.out`` / ``.err``. Re-submitting skips the shards already finished; the jobs
 themselves resume what a killed job left (the pipeline skips finished stages and runs, and a run folder's files are
 written atomically, one job at a time per run).
+Stopping a local launch (Ctrl-C, SIGTERM) cancels its running job, which ends its runs' processes.
 """
 
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -94,6 +97,22 @@ def make_executor(kind: str, folder: Path, args):
     return executor
 
 
+def cancel_local_jobs(jobs: list, wait_s: float = 30.0) -> None:
+    """Cancel the local executor's unfinished jobs and wait for them to end. Its job ignores SIGTERM (submitit
+    keeps SLURM's pre-emption signal for itself), so a stopped launch once left its shard running, starting the next
+    training; cancelled (SIGINT), the pipeline ends its runs' processes and starts no more."""
+    running = [job for job in jobs if not job.done(force_check=True)]
+    for job in running:
+        job.cancel()
+    deadline = time.monotonic() + wait_s
+    while any(not job.done(force_check=True) for job in running) and time.monotonic() < deadline:
+        time.sleep(0.2)
+
+
+def _exit_on_sigterm(signum, frame) -> None:
+    sys.exit(128 + signum)  # SystemExit: main() cancels the local jobs on its way out
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(prog="python -m egr_ms.launch", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -155,18 +174,32 @@ def main(argv: list[str] | None = None) -> dict:
             parser.exit(1, f"error: {', '.join(failed)} failed; fix the cause and launch again: finished work is "
                            "kept and skipped\n")
 
-    submitted = {"shared": submit("shared", plan["shared"])}
-    wait(["shared"])
-    for k, argv_k in todo.items():
-        submitted[f"seed{k}"] = submit(f"seed{k}", argv_k, after=None if kind == "local" else [submitted["shared"]])
-        # one shard at a time on this machine: each fills it already (the profile's parallel_runs), and shards run
-        # side by side would all finish late together, where in turn each finished one is a result
-        wait([f"seed{k}"])
-    shards = [n for n in submitted if n != "shared"]
-    wait(shards)
-    submitted["final"] = submit("report+publish", plan["final"],
-                                after=None if kind == "local" else [submitted[n] for n in shards or ["shared"]])
-    wait(["final"])
+    submitted: dict = {}
+    on_sigterm = signal.getsignal(signal.SIGTERM)
+    if kind == "local":  # the jobs are this machine's processes: stopping the launch (Ctrl-C, SIGTERM) stops them
+        signal.signal(signal.SIGTERM, _exit_on_sigterm)
+    try:
+        submitted["shared"] = submit("shared", plan["shared"])
+        wait(["shared"])
+        for k, argv_k in todo.items():
+            submitted[f"seed{k}"] = submit(f"seed{k}", argv_k,
+                                           after=None if kind == "local" else [submitted["shared"]])
+            # one shard at a time on this machine: each fills it already (the profile's parallel_runs), and shards
+            # run side by side would all finish late together, where in turn each finished one is a result
+            wait([f"seed{k}"])
+        shards = [n for n in submitted if n != "shared"]
+        wait(shards)
+        submitted["final"] = submit("report+publish", plan["final"],
+                                    after=None if kind == "local" else [submitted[n] for n in shards or ["shared"]])
+        wait(["final"])
+    except BaseException:
+        if kind == "local":
+            print("launch stopped: cancelling its jobs (finished work is kept; launch again to resume)",
+                  file=sys.stderr, flush=True)
+            cancel_local_jobs(list(submitted.values()))
+        raise
+    finally:
+        signal.signal(signal.SIGTERM, on_sigterm)
     if kind == "local":
         print(f"report over every seed: {out / 'report' / 'all_seeds' / 'report.md'}; published to {results}")
     return {name: job.job_id for name, job in submitted.items()}

@@ -180,6 +180,42 @@ Command = Callable[[str], "list[str] | None"]
 Finish = Callable[[str], None] | None
 
 
+class _Processes:
+    """The run processes of one ``_run_stages`` call, so that stopping it ends them. A KeyboardInterrupt (Ctrl-C,
+    or the launcher cancelling its job) reaches only the main thread: without this, each worker thread's process
+    would run on, and the pool would then start every run still queued."""
+
+    def __init__(self) -> None:
+        import threading
+
+        self.stopping = False
+        self._running: set = set()
+        self._lock = threading.Lock()
+
+    def run(self, command: list[str], **popen_kwargs) -> int | None:
+        """Run ``command`` to its end and return its exit code; None, starting nothing, once stopping."""
+        import subprocess
+
+        with self._lock:
+            if self.stopping:
+                return None
+            process = subprocess.Popen(command, **popen_kwargs)
+            self._running.add(process)
+        try:
+            return process.wait()
+        finally:
+            with self._lock:
+                self._running.discard(process)
+
+    def stop(self) -> None:
+        """Start no more processes, and end the running ones (SIGTERM; a run's files are written atomically, and a
+        training resumes from its last checkpoint)."""
+        with self._lock:
+            self.stopping = True
+            for process in self._running:
+                process.terminate()
+
+
 def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Finish]]) -> None:
     """Run every stage of ``jobs`` (in its order: a run's training before its evaluation) for every run of the
     profile (``Profile.runs``: a study method at the training seed), ``profile.parallel_runs`` processes at a time
@@ -191,8 +227,8 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
     instead of idling until the last training ends. A run whose stage fails runs none of its later stages.
 
     Each process reports its progress bar to ``out/<stage>/<run>/progress.json`` (``egr_ms.progress``), and this
-    process draws one live line per (stage, run) from them; a line is also printed as each starts and ends."""
-    import subprocess
+    process draws one live line per (stage, run) from them; a line is also printed as each starts and ends.
+    Interrupted (KeyboardInterrupt, SystemExit), it ends its runs' processes, starts no more and re-raises."""
     import sys
     import threading
     from concurrent.futures import ThreadPoolExecutor
@@ -225,14 +261,16 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
             t0 = time.perf_counter()
             with open(folder / f"{stage}.log", "a") as log:
                 env = dict(os.environ, OMP_NUM_THREADS="1", **{ENV_VAR: str(progress_files[label])})
-                code = subprocess.run([sys.executable, *argv], stdout=log, stderr=subprocess.STDOUT,
-                                      env=env).returncode
+                code = processes.run([sys.executable, *argv], stdout=log, stderr=log, env=env)
+            if code is None:  # stopping: not started
+                return stage, name, -1
             tqdm.write(f"{stage} {name}: {'done' if code == 0 else f'FAILED (exit {code})'} in "
                        f"{(time.perf_counter() - t0) / 60:.1f} min")
         if code == 0:
             if finish is not None and argv is not None:  # a run found done was finished when it was done
                 finish(name)
-            if i + 1 < len(stages):  # queued before this future ends, so "all done" below cannot come early
+            # queued before this future ends, so "all done" below cannot come early
+            if i + 1 < len(stages) and not processes.stopping:
                 # behind every run's first stage: a run whose training is done (skipped at once) must not put its
                 # evaluation ahead of another run's training still waiting to start
                 first_stages_queued.wait()
@@ -243,11 +281,18 @@ def _run_stages(out: Path, profile: Profile, jobs: dict[str, tuple[Command, Fini
     # stable: ties keep their order; the base trains in the pretrain stage and only evaluates here, so it goes last
     longest_first = sorted(names, key=lambda n: -step_cost(profile.runs[n]) if n in profile.runs else 0.0)
     first_stages_queued = threading.Event()
+    processes = _Processes()
     with ThreadPoolExecutor(profile.parallel_runs) as pool:
-        futures.extend(pool.submit(run, 0, name) for name in longest_first)
-        first_stages_queued.set()
-        follow(progress_files, lambda: not all(f.done() for f in list(futures)))
-        results = [f.result() for f in list(futures)]
+        try:
+            futures.extend(pool.submit(run, 0, name) for name in longest_first)
+            first_stages_queued.set()
+            follow(progress_files, lambda: not all(f.done() for f in list(futures)))
+            results = [f.result() for f in list(futures)]
+        except BaseException:
+            processes.stop()
+            first_stages_queued.set()
+            pool.shutdown(wait=False, cancel_futures=True)  # the queued runs: dropped; leaving, the pool waits for
+            raise                                           # the running ones, which end on SIGTERM
     for stage in stages:
         failed = [name for s, name, code in results if s == stage and code != 0]
         if failed:

@@ -84,6 +84,51 @@ def test_the_local_executor_runs_one_shard_at_a_time(tmp_path, monkeypatch):
     assert names[::2] == ["shared", "seed0", "seed1", "seed2", "report+publish"]
 
 
+def test_a_stopped_local_launch_cancels_its_unfinished_jobs(tmp_path, monkeypatch):
+    """SIGTERM while a shard runs: the launch cancels that job (submitit's local job ignores SIGTERM, so it once
+    ran on and started the next training), not the finished one, submits nothing more, and exits 143."""
+    import signal
+    from types import SimpleNamespace
+
+    cancelled, submitted = [], []
+
+    class Job:
+        def __init__(self, name):
+            self.name, self.job_id, self.finished = name, name, False
+            self.paths = SimpleNamespace(stdout=tmp_path / "log.out", stderr=tmp_path / "log.err")
+
+        def result(self):
+            if self.name.endswith("seed1"):  # the second shard: stopped while it runs
+                os.kill(os.getpid(), signal.SIGTERM)
+            self.finished = True
+
+        def done(self, force_check=False):
+            return self.finished
+
+        def cancel(self):
+            cancelled.append(self.name)
+            self.finished = True
+
+    class Executor:
+        name = None
+
+        def update_parameters(self, name, **_):
+            self.name = name
+
+        def submit(self, fn, argv):
+            submitted.append(self.name.removeprefix("egr_ms-smoke-"))
+            return Job(submitted[-1])
+
+    monkeypatch.setattr(launch, "make_executor", lambda kind, folder, args: Executor())
+    before = signal.getsignal(signal.SIGTERM)
+    with pytest.raises(SystemExit) as stopped:
+        launch.main(["--profile", "smoke", "--train-seeds", "0-2", "--executor", "local", "--out",
+                     str(tmp_path / "run"), "--results", str(tmp_path / "results")])
+    assert stopped.value.code == 128 + signal.SIGTERM
+    assert submitted == ["shared", "seed0", "seed1"] and cancelled == ["seed1"]
+    assert signal.getsignal(signal.SIGTERM) is before  # restored
+
+
 def _artefacts(out) -> None:
     """The run folder's pictures and speed benchmarks, which no shard reads: made here so the test runs only the
     stages the shards need (demos, benchmark, base, fine-tuning, evaluation, report, publish)."""

@@ -275,12 +275,10 @@ def test_quiet_silences_bars_made_after_tqdm_was_imported(tmp_path, monkeypatch,
 def test_the_pipeline_starts_the_costliest_runs_first(tmp_path, monkeypatch):
     """With one run at a time the order is the whole story: EGR and its variants (step_cost 2.8) before the rest,
     ties in registration order."""
-    import subprocess
     from dataclasses import replace
 
     started = []
-    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: started.append(argv[-1]) or
-                        subprocess.CompletedProcess(argv, 0))
+    monkeypatch.setattr(pipeline._Processes, "run", lambda self, argv, **kw: started.append(argv[-1]) or 0)
     profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "moddrop", "egr", "egr_contact"))
     pipeline._run_methods(tmp_path, profile, "train", lambda name: ["-c", "pass", name])
     assert started == ["egr", "egr_contact", "vanilla", "moddrop"]
@@ -289,7 +287,6 @@ def test_the_pipeline_starts_the_costliest_runs_first(tmp_path, monkeypatch):
 def test_evaluations_fill_the_cores_the_cheap_trainings_leave(tmp_path, monkeypatch):
     """train, eval and probe in one queue: on two cores EGR trains on one while the other trains vanilla, then
     evaluates and probes it, before EGR's training ends; a failed training runs none of its run's later stages."""
-    import subprocess
     import threading
     from dataclasses import replace
 
@@ -303,12 +300,12 @@ def test_evaluations_fill_the_cores_the_cheap_trainings_leave(tmp_path, monkeypa
         if (stage, name) == ("probe", "vanilla"):
             vanilla_probed.set()
         ended.append((stage, name))
-        return subprocess.CompletedProcess(argv, int((stage, name) == ("train", "moddrop")))
+        return int((stage, name) == ("train", "moddrop"))
 
     def job(stage):
         return (lambda name: ["-c", "pass", stage, name]), (lambda name: finished.append((stage, name)))
 
-    monkeypatch.setattr(subprocess, "run", fake_run)
+    monkeypatch.setattr(pipeline._Processes, "run", lambda self, argv, **kw: fake_run(argv))
     profile = replace(PROFILES["smoke"], parallel_runs=2, methods=("vanilla", "moddrop", "egr"))
     with pytest.raises(RuntimeError, match=r"train failed for \['moddrop'\]"):
         pipeline._run_stages(tmp_path, profile, {s: job(s) for s in ("train", "eval", "probe")})
@@ -323,14 +320,13 @@ def test_a_finished_training_does_not_put_its_evaluation_ahead_of_a_training_sti
     behind both evaluations: a skipped stage chained its successor before the other runs' first stages were
     queued.)"""
     import concurrent.futures
-    import subprocess
     import threading
     import time
     from dataclasses import replace
 
     started = []
-    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: started.append((argv[-2], argv[-1])) or
-                        subprocess.CompletedProcess(argv, 0))
+    monkeypatch.setattr(pipeline._Processes, "run", lambda self, argv, **kw: started.append((argv[-2], argv[-1]))
+                        or 0)
 
     def job(stage):
         done = {"egr", "vanilla"} if stage == "train" else set()
@@ -348,6 +344,39 @@ def test_a_finished_training_does_not_put_its_evaluation_ahead_of_a_training_sti
     pipeline._run_stages(tmp_path, profile, {s: job(s) for s in ("train", "eval")})
     assert started[0] == ("train", "moddrop")
     assert sorted(started[1:]) == [("eval", "egr"), ("eval", "moddrop"), ("eval", "vanilla")]
+
+
+def test_an_interrupted_queue_ends_its_running_processes_and_starts_no_more(tmp_path, monkeypatch):
+    """Ctrl-C, or the launcher cancelling the job, raises KeyboardInterrupt in the main thread only: the running
+    training (a real process) is ended, and the runs still queued are never started. (The worker threads' processes
+    once ran on, and the pool started the queued trainings after them.)"""
+    import os
+    import time
+    from dataclasses import replace
+
+    from egr_ms import progress
+
+    def sleeper(stage):  # writes its pid, then trains "forever"
+        return (lambda name: ["-c", "import os, sys, time; open(sys.argv[1], 'w').write(str(os.getpid())); "
+                              "time.sleep(120)", str(tmp_path / f"{stage}.{name}.pid")]), None
+
+    def interrupt_once_started(files, running, poll_s=1.0):
+        for _ in range(600):
+            if list(tmp_path.glob("*.pid")) and list(tmp_path.glob("*.pid"))[0].read_text():
+                raise KeyboardInterrupt
+            time.sleep(0.05)
+        raise AssertionError("no run started")
+
+    monkeypatch.setattr(progress, "follow", interrupt_once_started)
+    profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "moddrop", "egr"))
+    t0 = time.perf_counter()
+    with pytest.raises(KeyboardInterrupt):
+        pipeline._run_stages(tmp_path, profile, {s: sleeper(s) for s in ("train", "eval")})
+    assert time.perf_counter() - t0 < 60  # it did not wait out the 120-s training
+    pids = list(tmp_path.glob("*.pid"))
+    assert [p.name for p in pids] == ["train.egr.pid"]  # the costliest first; nothing after it
+    with pytest.raises(ProcessLookupError):
+        os.kill(int(pids[0].read_text()), 0)
 
 
 def test_main_runs_the_due_per_run_stages_as_one_queue(tmp_path, monkeypatch):
@@ -385,8 +414,8 @@ def test_the_base_is_evaluated_beside_the_runs_and_trained_by_none_of_them(tmp_p
     from dataclasses import replace
 
     started = []
-    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: (argv[0] != "git" and started.append(argv)) or
-                        subprocess.CompletedProcess(argv, 0))  # git: done.json's commit
+    monkeypatch.setattr(subprocess, "run", lambda argv, **kw: subprocess.CompletedProcess(argv, 0))  # done.json's
+    monkeypatch.setattr(pipeline._Processes, "run", lambda self, argv, **kw: started.append(argv) or 0)  # commit
     (tmp_path / "base.json").write_text(json.dumps(dict(path="BASE.pt", weights="0123456789abcdef")))
     profile = replace(PROFILES["smoke"], parallel_runs=1, methods=("vanilla", "egr"))
     pipeline.stage_runs(tmp_path, profile, ["train", "eval", "probe"])
