@@ -16,11 +16,12 @@ system every node sees):
 
 On SLURM every job is submitted at once, each layer depending on the one before (``afterok``); the command returns
 with the job ids. The local executor (submitit's, jobs as processes of this machine) runs the layers in turn, one
-shard at a time (each fills the machine with the profile's parallel runs), and waits for them. Logs per job in
+shard at a time (each fills the machine with the profile's parallel runs; shards of fewer runs, such as one
+method's, side by side until they fill it), and waits for them. Logs per job in
 ``<out>/launch/<job id>_0_log.out`` / ``.err``. Re-submitting skips the shards already finished; the jobs
 themselves resume what a killed job left (the pipeline skips finished stages and runs, and a run folder's files are
 written atomically, one job at a time per run).
-Stopping a local launch (Ctrl-C, SIGTERM) cancels its running job, which ends its runs' processes.
+Stopping a local launch (Ctrl-C, SIGTERM) cancels its running jobs, which end their runs' processes.
 """
 
 from __future__ import annotations
@@ -181,12 +182,17 @@ def main(argv: list[str] | None = None) -> dict:
     try:
         submitted["shared"] = submit("shared", plan["shared"])
         wait(["shared"])
-        for k, argv_k in todo.items():
-            submitted[f"seed{k}"] = submit(f"seed{k}", argv_k,
-                                           after=None if kind == "local" else [submitted["shared"]])
-            # one shard at a time on this machine: each fills it already (the profile's parallel_runs), and shards
-            # run side by side would all finish late together, where in turn each finished one is a result
-            wait([f"seed{k}"])
+        # on this machine, as many shards at a time as their runs fill the profile's parallel_runs: the study's
+        # shard (3 runs) fills it alone, and shards run side by side would all finish late together, where in turn
+        # each finished one is a result; a one-method shard (one run, one core) goes beside another
+        side_by_side = max(1, profile.parallel_runs // len(methods or profile.runs))
+        seeds_todo = list(todo)
+        for b in range(0, len(seeds_todo), side_by_side):
+            batch = seeds_todo[b:b + side_by_side]
+            for k in batch:
+                submitted[f"seed{k}"] = submit(f"seed{k}", todo[k],
+                                               after=None if kind == "local" else [submitted["shared"]])
+            wait([f"seed{k}" for k in batch])
         shards = [n for n in submitted if n != "shared"]
         wait(shards)
         submitted["final"] = submit("report+publish", plan["final"],

@@ -84,6 +84,39 @@ def test_the_local_executor_runs_one_shard_at_a_time(tmp_path, monkeypatch):
     assert names[::2] == ["shared", "seed0", "seed1", "seed2", "report+publish"]
 
 
+def test_the_local_executor_runs_one_method_shards_side_by_side(tmp_path, monkeypatch):
+    """A one-method shard is one run on one core: two of them fill smoke's two parallel runs, so seeds 0 and 1 run
+    together, then seed 2; the three-run shards above still run one at a time."""
+    from types import SimpleNamespace
+
+    events = []
+
+    class Job:
+        def __init__(self, name):
+            self.name, self.job_id = name, name
+            self.paths = SimpleNamespace(stdout=tmp_path / "log.out", stderr=tmp_path / "log.err")
+
+        def result(self):
+            if f"done {self.name}" not in events:
+                events.append(f"done {self.name}")
+
+    class Executor:
+        name = None
+
+        def update_parameters(self, name, **_):
+            self.name = name.removeprefix("egr_ms-smoke-")
+
+        def submit(self, fn, argv):
+            events.append(f"start {self.name}")
+            return Job(self.name)
+
+    monkeypatch.setattr(launch, "make_executor", lambda kind, folder, args: Executor())
+    launch.main(["--profile", "smoke", "--train-seeds", "0-2", "--methods", "egr_x10", "--executor", "local",
+                 "--out", str(tmp_path / "run"), "--results", str(tmp_path / "results")])
+    assert events == ["start shared", "done shared", "start seed0", "start seed1", "done seed0", "done seed1",
+                      "start seed2", "done seed2", "start report+publish", "done report+publish"]
+
+
 def test_a_stopped_local_launch_cancels_its_unfinished_jobs(tmp_path, monkeypatch):
     """SIGTERM while a shard runs: the launch cancels that job (submitit's local job ignores SIGTERM, so it once
     ran on and started the next training), not the finished one, submits nothing more, and exits 143."""
