@@ -50,12 +50,14 @@ def test_the_launcher_names_bad_input(capsys):
         assert message in capsys.readouterr().err
 
 
-def test_the_local_executor_runs_one_shard_at_a_time(tmp_path, monkeypatch):
-    """Each shard fills the machine already (the profile's parallel runs): locally the next is submitted only when
-    the one before has finished, so that a launch cut short leaves finished shards, not every shard half done."""
+def _local_executor(monkeypatch, tmp_path, stop_at: str | None = None) -> list[str]:
+    """A stand-in for submitit's local executor: the launch's events ("start seed0", "done seed0", "cancel seed1")
+    in order. The job named ``stop_at`` sends this process SIGTERM while the launch waits for it."""
+    import os
+    import signal
     from types import SimpleNamespace
 
-    events = []
+    events: list[str] = []
 
     class Job:
         def __init__(self, name):
@@ -63,42 +65,16 @@ def test_the_local_executor_runs_one_shard_at_a_time(tmp_path, monkeypatch):
             self.paths = SimpleNamespace(stdout=tmp_path / "log.out", stderr=tmp_path / "log.err")
 
         def result(self):  # asked again later, a finished job answers at once
-            if f"done {self.name}" not in events:
+            if self.name == stop_at:
+                os.kill(os.getpid(), signal.SIGTERM)
+            if not self.done():
                 events.append(f"done {self.name}")
 
-    class Executor:
-        name = None
+        def done(self, force_check=False):
+            return f"done {self.name}" in events or f"cancel {self.name}" in events
 
-        def update_parameters(self, name, **_):
-            self.name = name
-
-        def submit(self, fn, argv):
-            events.append(f"start {self.name}")
-            return Job(self.name)
-
-    monkeypatch.setattr(launch, "make_executor", lambda kind, folder, args: Executor())
-    launch.main(["--profile", "smoke", "--train-seeds", "0-2", "--executor", "local", "--out", str(tmp_path / "run"),
-                 "--results", str(tmp_path / "results")])
-    names = [e.split()[1].removeprefix("egr_ms-smoke-") for e in events]
-    assert events[::2] == [e.replace("done", "start") for e in events[1::2]]  # each job finished before the next
-    assert names[::2] == ["shared", "seed0", "seed1", "seed2", "report+publish"]
-
-
-def test_the_local_executor_runs_one_method_shards_side_by_side(tmp_path, monkeypatch):
-    """A one-method shard is one run on one core: two of them fill smoke's two parallel runs, so seeds 0 and 1 run
-    together, then seed 2; the three-run shards above still run one at a time."""
-    from types import SimpleNamespace
-
-    events = []
-
-    class Job:
-        def __init__(self, name):
-            self.name, self.job_id = name, name
-            self.paths = SimpleNamespace(stdout=tmp_path / "log.out", stderr=tmp_path / "log.err")
-
-        def result(self):
-            if f"done {self.name}" not in events:
-                events.append(f"done {self.name}")
+        def cancel(self):
+            events.append(f"cancel {self.name}")
 
     class Executor:
         name = None
@@ -111,8 +87,29 @@ def test_the_local_executor_runs_one_method_shards_side_by_side(tmp_path, monkey
             return Job(self.name)
 
     monkeypatch.setattr(launch, "make_executor", lambda kind, folder, args: Executor())
-    launch.main(["--profile", "smoke", "--train-seeds", "0-2", "--methods", "egr_x10", "--executor", "local",
-                 "--out", str(tmp_path / "run"), "--results", str(tmp_path / "results")])
+    return events
+
+
+def _launch_smoke(tmp_path, *args: str) -> None:
+    launch.main(["--profile", "smoke", "--executor", "local", "--out", str(tmp_path / "run"),
+                 "--results", str(tmp_path / "results"), *args])
+
+
+def test_the_local_executor_runs_one_shard_at_a_time(tmp_path, monkeypatch):
+    """Each shard fills the machine already (the profile's parallel runs): locally the next is submitted only when
+    the one before has finished, so that a launch cut short leaves finished shards, not every shard half done."""
+    events = _local_executor(monkeypatch, tmp_path)
+    _launch_smoke(tmp_path, "--train-seeds", "0-2")
+    names = [e.split()[1] for e in events]
+    assert events[::2] == [e.replace("done", "start") for e in events[1::2]]  # each job finished before the next
+    assert names[::2] == ["shared", "seed0", "seed1", "seed2", "report+publish"]
+
+
+def test_the_local_executor_runs_one_method_shards_side_by_side(tmp_path, monkeypatch):
+    """A one-method shard is one run on one core: two of them fill smoke's two parallel runs, so seeds 0 and 1 run
+    together, then seed 2; the three-run shards above still run one at a time."""
+    events = _local_executor(monkeypatch, tmp_path)
+    _launch_smoke(tmp_path, "--train-seeds", "0-2", "--methods", "egr_x10")
     assert events == ["start shared", "done shared", "start seed0", "start seed1", "done seed0", "done seed1",
                       "start seed2", "done seed2", "start report+publish", "done report+publish"]
 
@@ -121,44 +118,13 @@ def test_a_stopped_local_launch_cancels_its_unfinished_jobs(tmp_path, monkeypatc
     """SIGTERM while a shard runs: the launch cancels that job (submitit's local job ignores SIGTERM, so it once
     ran on and started the next training), not the finished one, submits nothing more, and exits 143."""
     import signal
-    from types import SimpleNamespace
 
-    cancelled, submitted = [], []
-
-    class Job:
-        def __init__(self, name):
-            self.name, self.job_id, self.finished = name, name, False
-            self.paths = SimpleNamespace(stdout=tmp_path / "log.out", stderr=tmp_path / "log.err")
-
-        def result(self):
-            if self.name.endswith("seed1"):  # the second shard: stopped while it runs
-                os.kill(os.getpid(), signal.SIGTERM)
-            self.finished = True
-
-        def done(self, force_check=False):
-            return self.finished
-
-        def cancel(self):
-            cancelled.append(self.name)
-            self.finished = True
-
-    class Executor:
-        name = None
-
-        def update_parameters(self, name, **_):
-            self.name = name
-
-        def submit(self, fn, argv):
-            submitted.append(self.name.removeprefix("egr_ms-smoke-"))
-            return Job(submitted[-1])
-
-    monkeypatch.setattr(launch, "make_executor", lambda kind, folder, args: Executor())
+    events = _local_executor(monkeypatch, tmp_path, stop_at="seed1")
     before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(SystemExit) as stopped:
-        launch.main(["--profile", "smoke", "--train-seeds", "0-2", "--executor", "local", "--out",
-                     str(tmp_path / "run"), "--results", str(tmp_path / "results")])
+        _launch_smoke(tmp_path, "--train-seeds", "0-2")
     assert stopped.value.code == 128 + signal.SIGTERM
-    assert submitted == ["shared", "seed0", "seed1"] and cancelled == ["seed1"]
+    assert events == ["start shared", "done shared", "start seed0", "done seed0", "start seed1", "cancel seed1"]
     assert signal.getsignal(signal.SIGTERM) is before  # restored
 
 
