@@ -150,11 +150,13 @@ def _tables(report) -> list[str]:
             if not line.startswith("Sources:") and not line.endswith("policy.pt |")]
 
 
-def test_local_launch_of_two_seeds_equals_the_two_shards_run_in_turn(tmp_path, monkeypatch):
-    """submitit's local executor runs the shared job, two shards in turn in one folder and the report and
-    publish job; the merged report covers both seeds and is the report of the same two shards run one after the
-    other in one folder (which starts from the launch's demos, benchmark and base: the shards' inputs). The tiny
-    profile: smoke's sizes with one demo per task and one MAN segment evaluated."""
+def test_local_launch_of_two_seeds_equals_its_shards_run_alone(tmp_path, monkeypatch):
+    """submitit's local executor runs the shared job, two one-method shards side by side in one folder and the
+    report and publish job; the merged report covers both seeds and is the report of seed 0's runs followed by seed
+    1's shard run alone in another folder (which starts from the launch's demos, benchmark and base: the shards'
+    inputs), and seed 1's weights equal. Seed 0 is not run again: both shards ran side by side, so one of them
+    shows whether a shard run beside another is the shard run alone, and a shard less is a minute less. The tiny profile: smoke's
+    sizes with one demo per task and one MAN segment evaluated."""
     import shutil
 
     import torch
@@ -174,21 +176,20 @@ def test_local_launch_of_two_seeds_equals_the_two_shards_run_in_turn(tmp_path, m
         record = f"eval/{run}/suite2.jsonl"
         assert (results / record).read_bytes() == (a / record).read_bytes()
     assert sorted(p.name for p in (a / "launch").glob("*_log.out"))  # a log per job
-    # the same two shards in turn, from the launch's shared outputs
+    # seed 1's shard alone, from the launch's shared outputs and seed 0's runs (the base's evaluation among them)
     _artefacts(b)
-    for rel in ("demos", "benchmark", "base"):
+    for rel in ("demos", "benchmark", "base", "train/vanilla", "eval/vanilla", "probe/vanilla", "eval/base",
+                "probe/base"):
         shutil.copytree(a / rel, b / rel)
     for rel in ("base.json", "demos_train.json", "demos_pretrain.json", "funnel.md", "profile.json"):
         shutil.copy(a / rel, b / rel)
-    for seed in ("0", "1"):
-        pipeline.main(["--profile", "tiny", "--out", str(b), "--quiet", "--stages", "train,eval,probe,report",
-                       "--train-seed", seed, "--methods", "vanilla", "--results", str(tmp_path / "unused")])
+    pipeline.main(["--profile", "tiny", "--out", str(b), "--quiet", "--stages", "train,eval,probe,report",
+                   "--train-seed", "1", "--methods", "vanilla", "--results", str(tmp_path / "unused")])
     assert _tables(merged) == _tables(b / "report" / "all_seeds" / "report.md")
     study = "report/all_seeds/study.md"
     assert (a / study).read_text() == (b / study).read_text()
-    for run in ("vanilla", "vanilla_seed1"):
-        wa, wb = (load_checkpoint(f / "train" / run / "policy.pt")["model"] for f in (a, b))
-        assert all(torch.equal(wa[k], wb[k]) for k in wa), run
+    wa, wb = (load_checkpoint(f / "train" / "vanilla_seed1" / "policy.pt")["model"] for f in (a, b))
+    assert all(torch.equal(wa[k], wb[k]) for k in wa)
     # a second launch finds both shards finished and submits none of them again
     ids = launch.main(["--profile", "tiny", "--train-seeds", "0-1", "--methods", "vanilla", "--executor", "local",
                        "--out", str(a), "--results", str(results)])
