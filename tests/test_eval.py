@@ -629,3 +629,37 @@ def test_study_puts_the_spread_between_seeds_beside_the_difference_between_metho
     assert rows["MAN / NoUseless"] == ["MAN / NoUseless", "4", "50.0 [25, 75]", "56.2 [50, 62]", "50.0", "+6.2", "—",
                                        "seeds"]
     assert rows["MAN / Clean"][4:] == ["0.0", "+100.0", "—", "methods"]
+
+
+def test_a_variant_is_tested_against_the_baselines_at_its_own_seeds(tmp_path, capsys):
+    """scripts/variant_vs_baselines.py: egr_x10 at seeds 0 and 1 succeeds on every trial, vanilla on half (seeds
+    0 to 2), EGR never. The variant takes EGR's place (EGR's own records dropped), against vanilla at seeds 0, 1."""
+    import importlib.util
+    import shutil
+    from pathlib import Path
+
+    path = Path(__file__).parents[1] / "scripts" / "variant_vs_baselines.py"
+    spec = importlib.util.spec_from_file_location("variant_vs_baselines", path)
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    runs = {**{("egr_x10", k): 1.0 for k in (0, 1)}, **{("vanilla", k): 0.5 for k in (0, 1, 2)},
+            **{("egr", k): 0.0 for k in (0, 1)}}
+    for (m, k), rate in runs.items():
+        recs = [dict(suite=2, ckpt_id=f"{m}{k}", ckpt=f"{m}{k}.pt", method=m, train_seed=k, segment=f"nav{i}",
+                     kind="NAV", regime="Clean", trial=t, success=t < 2 * rate, ec=None, dist=0.1)
+                for i in range(6) for t in range(2)]
+        (tmp_path / "eval" / f"{m}{k}").mkdir(parents=True)
+        (tmp_path / "eval" / f"{m}{k}" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+    s1, s2 = report.load_records(sorted((tmp_path / "eval").iterdir()))
+    arm = script.as_test_arm(s2, "egr_x10", ["vanilla"])
+    assert {(r["method"], r["train_seed"]) for r in arm} == {(m, k) for m in ("egr", "vanilla") for k in (0, 1)}
+    assert all(r["success"] for r in arm if r["method"] == "egr")  # the variant's records, under EGR's name
+    script.main(["egr_x10", "--results", str(tmp_path), "--baselines", "vanilla"])
+    rows = _md_rows(capsys.readouterr().out)
+    assert [r[:5] for r in rows if r[1] == "egr_x10 vs vanilla"] == [
+        ["NAV / Clean", "egr_x10 vs vanilla", "2 / 2", "6", "+50.0 [+50.0, +50.0]"]]
+    with pytest.raises(SystemExit, match="no records of method 'moddrop'"):
+        script.main(["egr_x10", "--results", str(tmp_path)])
+    shutil.rmtree(tmp_path / "eval" / "vanilla1")
+    with pytest.raises(SystemExit, match=r"vanilla has no records at egr_x10's training seeds \[1\]"):
+        script.main(["egr_x10", "--results", str(tmp_path), "--baselines", "vanilla"])

@@ -155,8 +155,8 @@ def test_local_launch_of_two_seeds_equals_its_shards_run_alone(tmp_path, monkeyp
     report and publish job; the merged report covers both seeds and is the report of seed 0's runs followed by seed
     1's shard run alone in another folder (which starts from the launch's demos, benchmark and base: the shards'
     inputs), and seed 1's weights equal. Seed 0 is not run again: both shards ran side by side, so one of them
-    shows whether a shard run beside another is the shard run alone, and a shard less is a minute less. The tiny profile: smoke's
-    sizes with one demo per task and one MAN segment evaluated."""
+    shows whether a shard run beside another is the shard run alone, and a shard less is a minute less. The tiny
+    profile: smoke's sizes with one demo per task and one MAN segment evaluated."""
     import shutil
 
     import torch
