@@ -44,7 +44,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--baselines", default="vanilla,moddrop")
     args = ap.parse_args(argv)
     baselines = args.baselines.split(",")
-    folders = sorted(p for p in (args.results / "eval").iterdir() if p.is_dir())
+    if not (args.results / "eval").is_dir():
+        sys.exit(f"no eval/ folder in {args.results}: give a run or results folder (runs/quick, results/quick)")
+    # finished runs only, as the pipeline's report reads them: a run still evaluating has partial records
+    folders = sorted(d for d in (args.results / "eval").iterdir() if (d / "done.json").exists())
     s1, s2 = report.load_records(folders)
     found = {r["method"] for r in s1 + s2}
     for m in (args.variant, *baselines):

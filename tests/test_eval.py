@@ -633,9 +633,9 @@ def test_study_puts_the_spread_between_seeds_beside_the_difference_between_metho
 
 def test_a_variant_is_tested_against_the_baselines_at_its_own_seeds(tmp_path, capsys):
     """scripts/variant_vs_baselines.py: egr_x10 at seeds 0 and 1 succeeds on every trial, vanilla on half (seeds
-    0 to 2), EGR never. The variant takes EGR's place (EGR's own records dropped), against vanilla at seeds 0, 1."""
+    0 to 2), EGR never. The variant takes EGR's place (EGR's own records dropped), against vanilla at seeds 0, 1; a run
+    without its done.json is still evaluating and is not read."""
     import importlib.util
-    import shutil
     from pathlib import Path
 
     path = Path(__file__).parents[1] / "scripts" / "variant_vs_baselines.py"
@@ -650,6 +650,7 @@ def test_a_variant_is_tested_against_the_baselines_at_its_own_seeds(tmp_path, ca
                 for i in range(6) for t in range(2)]
         (tmp_path / "eval" / f"{m}{k}").mkdir(parents=True)
         (tmp_path / "eval" / f"{m}{k}" / "suite2.jsonl").write_text("".join(json.dumps(r) + "\n" for r in recs))
+        (tmp_path / "eval" / f"{m}{k}" / "done.json").write_text("{}")
     s1, s2 = report.load_records(sorted((tmp_path / "eval").iterdir()))
     arm = script.as_test_arm(s2, "egr_x10", ["vanilla"])
     assert {(r["method"], r["train_seed"]) for r in arm} == {(m, k) for m in ("egr", "vanilla") for k in (0, 1)}
@@ -660,6 +661,8 @@ def test_a_variant_is_tested_against_the_baselines_at_its_own_seeds(tmp_path, ca
         ["NAV / Clean", "egr_x10 vs vanilla", "2 / 2", "6", "+50.0 [+50.0, +50.0]"]]
     with pytest.raises(SystemExit, match="no records of method 'moddrop'"):
         script.main(["egr_x10", "--results", str(tmp_path)])
-    shutil.rmtree(tmp_path / "eval" / "vanilla1")
+    (tmp_path / "eval" / "vanilla1" / "done.json").unlink()  # still evaluating: not read
     with pytest.raises(SystemExit, match=r"vanilla has no records at egr_x10's training seeds \[1\]"):
         script.main(["egr_x10", "--results", str(tmp_path), "--baselines", "vanilla"])
+    with pytest.raises(SystemExit, match="no eval/ folder in"):
+        script.main(["egr_x10", "--results", str(tmp_path / "eval")])
